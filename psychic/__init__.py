@@ -1,0 +1,51 @@
+"""Psychic: intent inference for teleoperation from jump-drift-diffusion models of the hand.
+
+The core (this package) never imports MuJoCo, Rerun or CasADi; ``psychic.control`` and
+``psychic.sim`` do, on demand.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+
+from .exceptions import (
+    InsufficientDataError,
+    ModelFileError,
+    NotFittedError,
+    PsychicError,
+    SolverError,
+    ValidationError,
+)
+from .jumps import JumpDetector, QRatio, q_ratio
+from .kramers_moyal import KMSummary, KramersMoyal, jump_parameters
+from .synthetic import SCENARIOS, GroundTruth, Simulated, default_goals, simulate_operator
+from .trajectory import Trajectory, load_trajectory, save_trajectory
+
+try:
+    __version__ = version("psychic-teleop")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree
+    __version__ = "0.0.0+unknown"
+
+__all__ = [
+    "SCENARIOS",
+    "GroundTruth",
+    "InsufficientDataError",
+    "JumpDetector",
+    "KMSummary",
+    "KramersMoyal",
+    "ModelFileError",
+    "NotFittedError",
+    "PsychicError",
+    "QRatio",
+    "Simulated",
+    "SolverError",
+    "Trajectory",
+    "ValidationError",
+    "__version__",
+    "default_goals",
+    "jump_parameters",
+    "load_trajectory",
+    "q_ratio",
+    "save_trajectory",
+    "simulate_operator",
+]

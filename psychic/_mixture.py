@@ -1,0 +1,150 @@
+"""Maximum likelihood of the jump-diffusion increment law by EM (drift already removed).
+
+Each residual is ``e_i = G_i + J_i`` with ``G_i ~ N(0, sigma2 * a_i)`` and, given ``k`` jumps
+(``k ~ Poisson(lam * dt_i)``), ``J_i ~ N(0, k * jump_var)`` — eq 3 with the drift term taken out.
+The latent (G, J, k) decomposition gives closed-form M-steps, so the likelihood never decreases.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.special import gammaln, pdtrc
+
+
+class MixtureFit(NamedTuple):
+    diffusion: float  # sigma**2, m²/s
+    jump_rate: float  # lambda, 1/s
+    jump_var: float  # sigma_b**2, m²
+    jumps: np.ndarray  # (n,) posterior mean jump count per step
+    jump_mean: np.ndarray  # (n,) posterior mean jump displacement E[J | e] (m)
+    diffusion_part: np.ndarray  # (n,) E[G**2 | e] / a, per-step diffusion evidence (m²/s)
+    jump_part: np.ndarray  # (n,) E[J**2 | e] (m²)
+    converged: bool
+    n_iter: int
+
+
+def _k_max(lam_dt_max: float, tail: float = 1e-12) -> int:
+    """Smallest jump count whose Poisson tail mass beyond it is below ``tail`` (at least 1)."""
+    k = 1
+    while pdtrc(k, max(lam_dt_max, 1e-12)) > tail and k < 200:
+        k += 1
+    return k
+
+
+def _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact):
+    A = sigma2 * a
+    B = ks[None, :] * jv
+    V = np.maximum(A[:, None] + B, 1e-300)
+    mu = np.maximum(lam * dt, 1e-300)
+    logw = ks[None, :] * np.log(mu)[:, None] - mu[:, None] - log_fact[None, :]
+    logp = logw - 0.5 * (np.log(2 * np.pi * V) + e2[:, None] / V)
+    m = logp.max(axis=1, keepdims=True)
+    p = np.exp(logp - m)
+    s = p.sum(axis=1, keepdims=True)
+    ll = float(np.sum(m[:, 0] + np.log(s[:, 0])))
+    return p / s, A, B, V, ll
+
+
+def fit_jump_mixture(
+    e: np.ndarray,
+    dt: np.ndarray,
+    a: np.ndarray,
+    init: tuple[float, float, float],
+    *,
+    prior: tuple[float, float, float] | None = None,
+    prior_weight: float = 0.0,
+    min_jump_ratio: float = 4.0,
+    max_jump_prob: float = 0.5,
+    lrt_threshold: float = 9.21,
+    max_iter: int = 200,
+    tol: float = 1e-8,
+    floor: float = 1e-12,
+) -> MixtureFit:
+    """EM for ``(sigma2, lam, jump_var)`` of one axis from residuals ``e`` over ``dt``.
+
+    ``a_i`` scales the diffusion variance of residual i (its own step plus the noise of the
+    drift estimate subtracted from it).
+
+    Identifiability guards, which matter on short records: a jump must be larger than the
+    noise of a step (``jump_var >= min_jump_ratio * sigma2 * median(a)``) and rare
+    (``lam * dt <= max_jump_prob``), otherwise a two-Gaussian split of heavy-ish noise passes
+    for thousands of tiny jumps; and jumps are kept only when the likelihood-ratio statistic
+    against pure diffusion exceeds ``lrt_threshold`` (9.21: chi-square with 2 dof at 1 %).
+    ``prior = (sigma2, lam, jump_var)`` with ``prior_weight`` seconds adds that much
+    pseudo-data (MAP-EM), to shrink a short record toward a longer-record estimate.
+    """
+    e2 = e**2
+    n = e.shape[0]
+    sigma2 = max(float(init[0]), floor)
+    lam = max(float(init[1]), 0.0)
+    jv = max(float(init[2]), 0.0)
+    # Start the jump component where it can take hold: at least a few steps' noise.
+    if lam <= 0 or jv <= 0:
+        lam, jv = 0.5, 16.0 * sigma2 * float(np.median(a))
+    total_t = float(dt.sum())
+    a_med = float(np.median(a))
+    dt_mean = total_t / n
+    pw = float(prior_weight) if prior is not None else 0.0
+    p_s2, p_lam, p_jv = prior if prior is not None else (0.0, 0.0, 0.0)
+    n_prior = pw / dt_mean  # pseudo-steps
+    prev = -np.inf
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
+        ks = np.arange(_k_max(lam * float(dt.max())) + 1)
+        log_fact = gammaln(ks + 1.0)
+        g, A, B, V, ll = _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact)
+        EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
+        EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
+        sigma2 = max(float((np.sum((g * EG2).sum(axis=1) / a) + n_prior * p_s2) / (n + n_prior)), floor)
+        k_exp = float(np.sum(g * ks[None, :]))
+        k_all = k_exp + p_lam * pw
+        lam = min(k_all / (total_t + pw), max_jump_prob / dt_mean)
+        jv = float((np.sum(g[:, 1:] * EJ2[:, 1:]) + p_lam * pw * p_jv) / k_all) if k_all > 1e-12 else 0.0
+        jv = max(jv, min_jump_ratio * sigma2 * a_med)
+        if lam * total_t < 0.5 or jv <= floor:
+            lam, jv = 0.0, 0.0
+            sigma2 = max(float(np.sum(e2 / a) / n), floor)
+            break
+        if abs(ll - prev) <= tol * max(1.0, abs(ll)):
+            converged = True
+            break
+        prev = ll
+    if lam > 0.0 and lrt_threshold > 0 and prior is None:
+        ks = np.arange(_k_max(lam * float(dt.max())) + 1)
+        ll_mix = _posterior(e2, dt, a, sigma2, lam, jv, ks, gammaln(ks + 1.0))[4]
+        s2_0 = max(float(np.sum(e2 / a) / n), floor)
+        ll_0 = float(-0.5 * np.sum(np.log(2 * np.pi * s2_0 * a) + e2 / (s2_0 * a)))
+        if 2.0 * (ll_mix - ll_0) < lrt_threshold:
+            lam, jv, sigma2 = 0.0, 0.0, s2_0
+    if lam == 0.0:
+        zeros = np.zeros(n)
+        return MixtureFit(sigma2, 0.0, 0.0, zeros, zeros, e2 / a, zeros, True, it)
+    ks = np.arange(_k_max(lam * float(dt.max())) + 1)
+    g, A, B, V, _ = _posterior(e2, dt, a, sigma2, lam, jv, ks, gammaln(ks + 1.0))
+    EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
+    EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
+    return MixtureFit(
+        sigma2,
+        lam,
+        jv,
+        jumps=(g * ks[None, :]).sum(axis=1),
+        jump_mean=(g * (B / V)).sum(axis=1) * e,
+        diffusion_part=(g * EG2).sum(axis=1) / a,
+        jump_part=(g * EJ2).sum(axis=1),
+        converged=converged,
+        n_iter=it,
+    )
+
+
+def jump_posterior(
+    e: np.ndarray, dt: np.ndarray, a: np.ndarray, sigma2: float, lam: float, jump_var: float
+) -> np.ndarray:
+    """Posterior probability that step i holds at least one jump, under the fitted law."""
+    if lam <= 0 or jump_var <= 0:
+        return np.zeros_like(e)
+    ks = np.arange(_k_max(lam * float(dt.max())) + 1)
+    g = _posterior(e**2, dt, a, sigma2, lam, jump_var, ks, gammaln(ks + 1.0))[0]
+    return 1.0 - g[:, 0]

@@ -1,0 +1,228 @@
+"""The ``psychic`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .exceptions import PsychicError
+
+_EPILOG = "Run 'psychic COMMAND --help' for a command's options."
+
+
+def _parse_goals(text: str | None) -> np.ndarray | None:
+    if text is None:
+        return None
+    try:
+        goals = json.loads(text)
+    except json.JSONDecodeError:
+        p = Path(text)
+        if not p.exists():
+            raise PsychicError(
+                f"--goals: neither JSON (e.g. '[[0.3,0.2,0.05]]') nor a file: {text!r}"
+            ) from None
+        goals = json.loads(p.read_text())
+        if isinstance(goals, dict):
+            goals = goals.get("goals")
+    return np.asarray(goals, dtype=float)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .synthetic import simulate_operator
+    from .trajectory import save_trajectory
+
+    extra = {}
+    if args.duration is not None:
+        extra["duration"] = args.duration
+    sim = simulate_operator(
+        args.scenario,
+        rng=args.seed,
+        n_axes=args.axes,
+        dt=1.0 / args.rate,
+        jump_rate=args.jump_rate,
+        jump_std=args.jump_std,
+        sigma=args.sigma,
+        theta=args.theta,
+        **extra,
+    )
+    out = save_trajectory(sim.trajectory, args.out)
+    tr = sim.truth
+    print(
+        f"wrote {out} ({sim.trajectory.n_samples} samples, {sim.trajectory.duration:.2f} s, "
+        f"{sim.trajectory.n_axes} axes); goal sequence {tr.params['goal_sequence']}, "
+        f"{int(tr.jumps.any(axis=1).sum())} steps with jumps"
+    )
+    if args.truth:
+        truth_path = Path(args.truth)
+        np.savez(
+            truth_path,
+            goal=tr.goal,
+            goal_index=tr.goal_index,
+            jumps=tr.jumps,
+            jump_sizes=tr.jump_sizes,
+            synchronous=tr.synchronous,
+            hesitating=tr.hesitating,
+            dwelling=tr.dwelling,
+        )
+        print(f"wrote ground truth to {truth_path}")
+    return 0
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}"
+
+
+def km_report(traj, km, det) -> str:
+    g = km.global_
+    lines = [
+        f"{traj.name or 'trajectory'}: {traj.n_samples} samples over {traj.duration:.2f} s "
+        f"(median dt {np.median(traj.dt) * 1e3:.1f} ms), {traj.n_axes} axes",
+        "",
+        "Whole-record jump-drift-diffusion estimate (finite-dt corrected, eq 4-9):",
+        f"  {'axis':<6}{'sigma^2 [m^2/s]':>17}{'lambda [1/s]':>14}{'sigma_b [m]':>13}"
+        f"{'M1 [m/s]':>11}{'M2 [m^2/s]':>13}{'Q slope':>9}  verdict",
+    ]
+    for k, ax in enumerate(traj.axes):
+        lines.append(
+            f"  {ax:<6}{_fmt(g.diffusion[k]):>17}{_fmt(g.jump_rate[k]):>14}"
+            f"{_fmt(float(np.sqrt(g.jump_var[k]))):>13}{_fmt(g.m1[k]):>11}{_fmt(g.m2[k]):>13}"
+            f"{det.q_ratio_.slope[k]:>9.2f}  {det.verdict_[k]}"
+        )
+    any_jump = np.any(det.jumps_, axis=1)
+    idx = np.flatnonzero(any_jump)
+    lines += ["", f"Jump events: {idx.size} steps ({int(det.synchronous_.sum())} synchronous on all axes)"]
+    for i in idx[:40]:
+        axes = ",".join(a for a, j in zip(traj.axes, det.jumps_[i], strict=True) if j)
+        size = np.linalg.norm(km.residuals_[i][det.jumps_[i]])
+        tag = " sync" if det.synchronous_[i] else ""
+        lines.append(f"  t={km.t_[i]:8.3f} s  axes {axes:<7} |d|={size * 100:.1f} cm{tag}")
+    if idx.size > 40:
+        lines.append(f"  ... {idx.size - 40} more")
+    overall = "jumpy" if det.verdict_.count("jumpy") * 2 > len(det.verdict_) else "diffusive"
+    lines += ["", f"Verdict (Q-ratio over lags 1-10): {overall} operator"]
+    return "\n".join(lines)
+
+
+def _cmd_km(args: argparse.Namespace) -> int:
+    from .jumps import JumpDetector
+    from .kramers_moyal import KramersMoyal
+    from .trajectory import load_trajectory
+
+    traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
+    km = KramersMoyal(window=args.window, mode=args.mode, jump_method=args.method).fit(traj)
+    det = JumpDetector(km=km).fit(traj)
+    if args.json:
+        g = km.global_
+        print(
+            json.dumps(
+                {
+                    "axes": list(traj.axes),
+                    **{f: np.asarray(getattr(g, f)).tolist() for f in g._fields},
+                    "jump_steps": np.flatnonzero(det.jumps_.any(axis=1)).tolist(),
+                    "synchronous_steps": np.flatnonzero(det.synchronous_).tolist(),
+                    "q_slope": det.q_ratio_.slope.tolist(),
+                    "verdict": list(det.verdict_),
+                },
+                indent=2,
+            )
+        )
+    else:
+        print(km_report(traj, km, det))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .jumps import JumpDetector
+    from .kramers_moyal import KramersMoyal
+    from .synthetic import simulate_operator
+
+    sim = simulate_operator("change-of-mind", rng=args.seed, duration=20.0)
+    traj, truth = sim.trajectory, sim.truth
+    km = KramersMoyal().fit(traj)
+    det = JumpDetector(km=km).fit(traj)
+    print("psychic demo: simulated operator with a change of mind (20 s, 20 Hz, 3 axes)")
+    print(f"intended goals {truth.params['goal_sequence']} of {traj.goals.shape[0]} known\n")
+    print(km_report(traj, km, det))
+    tp = int((det.jumps_ & truth.jumps).sum())
+    fp = int((det.jumps_ & ~truth.jumps).sum())
+    fn = int((~det.jumps_ & truth.jumps).sum())
+    print(f"\nAgainst ground truth: {tp} jumps found, {fp} false alarms, {fn} missed (per axis-step)")
+    p = truth.params
+    print(
+        "True parameters: sigma^2 = "
+        + ", ".join(_fmt(v) for v in p["diffusion"])
+        + " m^2/s; lambda = "
+        + ", ".join(_fmt(v) for v in p["jump_rate"])
+        + " 1/s; sigma_b = "
+        + ", ".join(_fmt(v) for v in p["jump_std"])
+        + " m"
+    )
+    print(
+        "\nThe assisted MuJoCo loop (MPC, Rerun recording) joins this command with the control "
+        "and simulation work; today the demo runs the inference core."
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .synthetic import SCENARIOS
+
+    parser = argparse.ArgumentParser(
+        prog="psychic",
+        description="Intent inference for teleoperation from jump-drift-diffusion models of the hand.",
+        epilog=_EPILOG,
+    )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"psychic {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("simulate", help="simulate an operator with known intent and write the trajectory")
+    p.add_argument("--scenario", choices=SCENARIOS, default="two-goal")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: fresh entropy)")
+    p.add_argument("--out", required=True, help="output file (.csv, .parquet or .npz)")
+    p.add_argument("--duration", type=float, default=None, help="record length in seconds")
+    p.add_argument("--axes", type=int, default=3, help="number of Cartesian axes (1-3)")
+    p.add_argument("--rate", type=float, default=20.0, help="sampling rate in Hz")
+    p.add_argument("--theta", type=float, default=2.5, help="drift rate toward the goal (1/s)")
+    p.add_argument("--sigma", type=float, default=0.02, help="diffusion scale (m/sqrt(s))")
+    p.add_argument("--jump-rate", type=float, default=0.3, help="per-axis jump rate (1/s)")
+    p.add_argument("--jump-std", type=float, default=0.03, help="jump size standard deviation (m)")
+    p.add_argument("--truth", default=None, help="also write the ground truth to this .npz")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("km", help="Kramers-Moyal coefficients, jump events and a jumpy/diffusive verdict")
+    p.add_argument("path", help="trajectory file (.csv with header t,x,y,z; .parquet; .npz)")
+    p.add_argument("--goals", default=None, help="known goals as JSON or a JSON file (else the sidecar)")
+    p.add_argument("--window", type=float, default=4.0, help="time-local window (s)")
+    p.add_argument("--mode", choices=("centred", "causal"), default="centred")
+    p.add_argument("--method", choices=("mixture", "moments"), default="mixture")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.set_defaults(func=_cmd_km)
+
+    p = sub.add_parser("demo", help="the main job on the default simulated operator")
+    p.add_argument("--seed", type=int, default=7)
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args))
+    except PsychicError as exc:
+        print(f"psychic {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""Jump detection: ECOD-ranked, model-calibrated, per axis and synchronous; and the Q-ratio.
+
+How a step is flagged on an axis (DESIGN §3):
+
+1. The increment is detrended (leave-one-out local drift, :class:`KramersMoyal`) and
+   standardised by its diffusion-only scale, so fast reaching motion is not mistaken for jumps.
+2. pyod's ECOD scores the standardised residuals one window at a time (per axis and jointly).
+   ECOD's tail surprise ranks points within a window but is bounded by ``log(n)``; its fixed
+   10 % contamination would flag 10 % of any record. We use neither its labels nor its
+   ``decision_function``.
+3. The threshold is calibrated from the expected jump rate: in a window of duration ``T_w`` the
+   fitted jump rate ``lambda`` predicts ``lambda T_w`` jumps, so only the ECOD-top
+   ``lambda T_w + budget_z sqrt(lambda T_w) + 1`` points of the window are candidates, and a
+   candidate is a jump when its residual exceeds ``threshold`` robust standard deviations
+   (windowed MAD, so jumps do not inflate the scale), or, with ``threshold="model"``, when
+   its posterior jump probability under the fitted jump-diffusion law exceeds
+   ``min_posterior``. The budget bounds false alarms where the noise is heavier-tailed than
+   Gaussian; the threshold bounds them where it is not.
+
+Synchronous (all-axes) jumps are steps flagged on every axis, or steps whose joint ECOD score
+is in the window's budget and whose residuals are jointly significant (chi-square on D dof at
+``sync_alpha``) with every axis at least ``sync_z`` standard deviations out.
+
+The Q-ratio ``Q(tau) = M6(tau) / (5 M4(tau))`` of detrended increments over lags ``tau``: flat
+(log-log slope near 0) when jumps dominate, growing like ``sigma**2 tau`` (slope 1) when the
+record is diffusive.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from scipy.special import chdtri
+
+from ._base import Estimator
+from ._ecod import ecod_window_scores
+from ._mixture import jump_posterior
+from ._validation import as_fraction, as_int, as_positive, check_fitted
+from .exceptions import ValidationError
+from .kramers_moyal import KramersMoyal, check_trajectory
+from .trajectory import Trajectory
+
+__all__ = ["JumpDetector", "QRatio", "q_ratio"]
+
+
+class QRatio(NamedTuple):
+    """Q-ratio per lag and axis, with the log-log slope and verdict per axis."""
+
+    lags: np.ndarray  # (L,) in steps
+    tau: np.ndarray  # (L,) in seconds
+    q: np.ndarray  # (L, D) in m²
+    slope: np.ndarray  # (D,)
+    verdict: tuple[str, ...]  # "jumpy" | "diffusive" per axis
+
+
+def q_ratio(
+    traj: Trajectory,
+    lags: Sequence[int] = tuple(range(1, 11)),
+    *,
+    residuals: np.ndarray | None = None,
+    slope_threshold: float = 0.5,
+) -> QRatio:
+    """Q-ratio test that classifies each axis of a record as jumpy or diffusive.
+
+    ``residuals`` (T-1, D) are detrended one-step increments (``KramersMoyal().residuals_`` by
+    default); the lag-k increment is the sum of k consecutive ones, so drift does not grow Q.
+    """
+    traj = check_trajectory(traj, min_samples=12)
+    lag_arr = np.unique(np.asarray([as_int("lags[i]", int(k), minimum=1) for k in lags]))
+    if lag_arr.size < 2:
+        raise ValidationError(f"lags: expected at least two distinct positive lags, got {list(lags)}")
+    if residuals is None:
+        residuals = KramersMoyal().fit(traj).residuals_
+    n = residuals.shape[0]
+    if lag_arr.max() >= n // 2:
+        raise ValidationError(f"lags: largest lag {lag_arr.max()} too long for {n} steps (< {n // 2})")
+    c = np.concatenate([np.zeros((1, residuals.shape[1])), np.cumsum(residuals, axis=0)])
+    ct = np.concatenate([[0.0], np.cumsum(traj.dt)])
+    q = np.empty((lag_arr.size, residuals.shape[1]))
+    tau = np.empty(lag_arr.size)
+    for i, k in enumerate(lag_arr):
+        r = c[k:] - c[:-k]
+        m4 = np.sum(r**4, axis=0)
+        m6 = np.sum(r**6, axis=0)
+        q[i] = np.where(m4 > 0, m6 / (5.0 * np.maximum(m4, 1e-300)), 0.0)
+        tau[i] = float(np.mean(ct[k:] - ct[:-k]))
+    with np.errstate(divide="ignore"):
+        logq = np.log(np.maximum(q, 1e-300))
+    lt = np.log(tau)
+    lt_c = lt - lt.mean()
+    slope = (lt_c @ (logq - logq.mean(axis=0))) / (lt_c @ lt_c)
+    slope = np.where(np.all(q > 0, axis=0), slope, 1.0)  # no fourth moment: nothing jumps
+    verdict = tuple("jumpy" if s < slope_threshold else "diffusive" for s in slope)
+    return QRatio(lag_arr, tau, q, slope, verdict)
+
+
+class JumpDetector(Estimator):
+    """Per-axis and synchronous jump detection (module docstring for the method).
+
+    Parameters
+    ----------
+    window : int
+        Steps per ECOD window.
+    threshold : float or "model"
+        A float (default 3.25): flag residuals beyond it in robust (windowed MAD) standard
+        deviations. ``"model"``: flag where the posterior jump probability under the fitted
+        jump-diffusion law exceeds ``min_posterior`` — optimal when jumps are Gaussian as eq 3
+        assumes, over-eager when they are not (fixed-size jumps inflate the fitted rate).
+    min_posterior : float
+        Posterior probability above which a candidate is a jump (``threshold="model"``).
+    budget_z : float
+        Slack, in Poisson standard deviations, on the expected jump count per window.
+    sync_alpha : float
+        Significance of the joint (all-axes) test for synchronous jumps.
+    sync_z : float
+        A synchronous jump must move every axis at least this many standard deviations.
+    km : KramersMoyal, optional
+        The estimator for detrending and the jump model (a default one if None).
+
+    Attributes
+    ----------
+    jumps_ : (T-1, D) bool, a jump in that step on that axis.
+    synchronous_ : (T-1,) bool, a jump on all axes at once.
+    scores_ : (T-1, D) ECOD per-axis tail surprise within the step's window.
+    joint_scores_ : (T-1,) ECOD joint score.
+    posterior_ : (T-1, D) posterior jump probability under the fitted law.
+    z_ : (T-1, D) standardised residuals.
+    q_ratio_ : QRatio; ``verdict_`` its per-axis verdicts.
+    km_ : the fitted KramersMoyal.
+    """
+
+    def __init__(
+        self,
+        window: int = 200,
+        *,
+        threshold: str | float = 3.25,
+        min_posterior: float = 0.5,
+        budget_z: float = 3.0,
+        sync_alpha: float = 1e-3,
+        sync_z: float = 2.0,
+        km: KramersMoyal | None = None,
+    ) -> None:
+        self.window = window
+        self.threshold = threshold
+        self.min_posterior = min_posterior
+        self.budget_z = budget_z
+        self.sync_alpha = sync_alpha
+        self.sync_z = sync_z
+        self.km = km
+
+    def _check_params(self) -> None:
+        as_int("window", self.window, minimum=10)
+        if self.threshold != "model":
+            as_positive("threshold", self.threshold)
+        as_fraction("min_posterior", self.min_posterior, open_low=True, open_high=True)
+        as_positive("budget_z", self.budget_z, allow_zero=True)
+        as_fraction("sync_alpha", self.sync_alpha, open_low=True, open_high=True)
+        as_positive("sync_z", self.sync_z, allow_zero=True)
+        if self.km is not None and not isinstance(self.km, KramersMoyal):
+            raise ValidationError(f"km: expected a KramersMoyal or None, got {type(self.km).__name__}")
+
+    def fit(self, traj: Trajectory) -> JumpDetector:
+        self._check_params()
+        traj = check_trajectory(traj, min_samples=12)
+        km = self.km if self.km is not None else KramersMoyal()
+        km = km.clone().fit(traj)
+        g = km.global_
+        e = km.residuals_
+        n, dim = e.shape
+        dt = traj.dt
+        # Standardise by a robust (MAD) scale per window: the residual per unit diffusion
+        # weight is N(0, sigma**2) off the jumps, and jumps are a few per cent of steps.
+        u = e / np.sqrt(km.step_weight_)[:, None]
+        z = np.zeros_like(e)
+        for lo, hi in _blocks(n, self.window):
+            mad = 1.482602218505602 * np.median(np.abs(u[lo:hi] - np.median(u[lo:hi], axis=0)), axis=0)
+            mad = np.maximum(mad, 1e-6 * np.sqrt(np.maximum(g.diffusion, 1e-300)) + 1e-300)
+            z[lo:hi] = (u[lo:hi] - np.median(u[lo:hi], axis=0)) / mad
+        post = np.column_stack(
+            [
+                jump_posterior(e[:, k], dt, km.step_weight_, g.diffusion[k], g.jump_rate[k], g.jump_var[k])
+                for k in range(dim)
+            ]
+        )
+        # The joint budget uses the total rate over axes: any axis may carry the event.
+        lam = np.maximum(g.jump_rate, 0.0)
+
+        scores = np.zeros((n, dim))
+        joint = np.zeros(n)
+        in_budget = np.zeros((n, dim), dtype=bool)
+        joint_budget = np.zeros(n, dtype=bool)
+        for lo, hi in _blocks(n, self.window):
+            per_axis, js = ecod_window_scores(z[lo:hi])
+            scores[lo:hi], joint[lo:hi] = per_axis, js
+            t_w = float(dt[lo:hi].sum())
+            for k in range(dim):
+                in_budget[lo:hi, k] = _top(per_axis[:, k], self._budget(lam[k] * t_w))
+            joint_budget[lo:hi] = _top(js, self._budget(float(lam.max()) * t_w))
+
+        if self.threshold == "model":
+            passed = post > self.min_posterior
+        else:
+            passed = np.abs(z) > float(self.threshold)
+        jumps = in_budget & passed
+        if dim >= 2:
+            chi = np.sum(z**2, axis=1) > chdtri(dim, self.sync_alpha)
+            partial = np.abs(z) >= self.sync_z
+            sync = np.all(jumps, axis=1) | (joint_budget & chi & np.all(partial, axis=1))
+            jumps = jumps | sync[:, None]
+        else:
+            sync = jumps[:, 0].copy()
+
+        self.km_ = km
+        self.z_ = z
+        self.posterior_ = post
+        self.scores_ = scores
+        self.joint_scores_ = joint
+        self.jumps_ = jumps
+        self.synchronous_ = sync
+        self.q_ratio_ = q_ratio(traj, lags=tuple(range(1, min(11, n // 2))), residuals=e)
+        self.verdict_ = self.q_ratio_.verdict
+        self.n_features_in_ = dim
+        return self
+
+    def _budget(self, expected: float) -> int:
+        return int(np.ceil(expected + self.budget_z * np.sqrt(expected) + 1.0))
+
+    @property
+    def jump_times_(self) -> np.ndarray:
+        """End times (s) of the steps with a jump on any axis."""
+        check_fitted(self, "jumps_")
+        return self.km_.t_[np.any(self.jumps_, axis=1)]
+
+
+def _blocks(n: int, width: int) -> list[tuple[int, int]]:
+    """Non-overlapping windows of ``width`` steps; a short tail joins the last window."""
+    edges = [*range(0, n, width), n]
+    if len(edges) > 2 and edges[-1] - edges[-2] < width // 2:
+        edges.pop(-2)
+    return list(itertools.pairwise(edges))
+
+
+def _top(scores: np.ndarray, k: int) -> np.ndarray:
+    """Boolean mask of the ``k`` highest scores (ties at the cut included)."""
+    n = scores.shape[0]
+    if k >= n:
+        return np.ones(n, dtype=bool)
+    if k <= 0:
+        return np.zeros(n, dtype=bool)
+    cut = np.partition(scores, n - k)[n - k]
+    return scores >= cut

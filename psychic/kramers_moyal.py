@@ -1,0 +1,389 @@
+"""Kramers–Moyal moments and jump-diffusion parameters (paper eq 4–9).
+
+For increments ``d = x[i+1] - x[i]`` over ``dt``, ``d**n / dt`` are unbiased pointwise samples of
+the *raw* conditional moments ``M^(n)`` (no division by n!). With a jump-diffusion of drift mu,
+diffusion sigma**2, jump rate lambda and Gaussian jump size N(0, sigma_b**2), to leading order in dt
+
+    M2 = sigma**2 + lambda sigma_b**2,   M4 = 3 lambda sigma_b**4,   M6 = 15 lambda sigma_b**6,
+
+so (eq 8–9) ``sigma_b**2 = M6 / (5 M4)``, ``lambda = M4 / (3 sigma_b**4)``,
+``sigma**2 = M2 - lambda sigma_b**2``.
+
+Finite-dt correction
+--------------------
+At 20 Hz the drift leaks into the raw moments (``M2 += mu**2 dt``, ``M4 += 6 mu**2 M2 dt + ...``),
+and during a fast reach that leakage dwarfs the noise. The correction removes it exactly in
+expectation: each increment is detrended by the leave-one-out mean velocity of its neighbours
+(``drift_window`` seconds), and the parameters are read off the *cumulants* of the residuals,
+which for a drift held constant over the neighbourhood are exactly
+
+    kappa2 = (sigma**2 + lambda sigma_b**2) w2,  kappa4 = 3 lambda sigma_b**4 w4,
+    kappa6 = 15 lambda sigma_b**6 w6,            w_n = dt_i + dt_i**n / S_i**(n-1)
+
+(``S_i`` the neighbours' total time; the ``dt_i**n`` term is the neighbour mean's own noise).
+Central moments relate to cumulants by ``mu4 = k4 + 3 k2**2`` and
+``mu6 = k6 + 15 k4 k2 + 15 k2**3`` (odd cumulants vanish for symmetric noise), which the
+pooled sums invert without any O(dt) truncation. ``tests/test_kramers_moyal.py`` shows the
+improvement against the raw eq 8–9 on fast reaching motion.
+
+Short records
+-------------
+A window of a few seconds holds a handful of jumps, and M6/M4 from so few is noisy. Time-local
+estimates therefore (i) pool the jump size with the whole-record estimate (``pool_jump_var``)
+and (ii) shrink their sums toward the whole-record sums with a prior weight of ``shrinkage``
+seconds. An excess-kurtosis gate (``kurtosis_z`` standard errors) reports no jumps
+(``lambda = 0``) when the fourth cumulant is not distinguishable from zero, instead of a huge
+lambda from a tiny noisy sigma_b.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ._base import Estimator
+from ._mixture import fit_jump_mixture
+from ._validation import as_choice, as_int, as_positive, check_fitted
+from ._windows import window_bounds, window_sum
+from .exceptions import InsufficientDataError, ValidationError
+from .trajectory import Trajectory
+
+__all__ = ["KMSummary", "KramersMoyal", "check_trajectory", "jump_parameters"]
+
+
+class KMSummary(NamedTuple):
+    """Whole-record Kramers–Moyal estimate, each field (D,).
+
+    Units: m1 m/s, m2 m²/s, m4 m⁴/s, m6 m⁶/s, jump_var m², jump_rate 1/s, diffusion m²/s.
+    """
+
+    m1: np.ndarray
+    m2: np.ndarray
+    m4: np.ndarray
+    m6: np.ndarray
+    jump_var: np.ndarray
+    jump_rate: np.ndarray
+    diffusion: np.ndarray
+
+
+def check_trajectory(traj: object, *, min_samples: int, name: str = "traj") -> Trajectory:
+    if not isinstance(traj, Trajectory):
+        raise ValidationError(
+            f"{name}: expected a psychic.Trajectory, got {type(traj).__name__} "
+            "(build one with Trajectory(t, x))"
+        )
+    if traj.n_samples < min_samples:
+        raise InsufficientDataError(
+            f"{name}: needs at least {min_samples} samples for this estimate, got {traj.n_samples}"
+        )
+    return traj
+
+
+class _Sums(NamedTuple):
+    """Sufficient sums of detrended residuals and their cumulant weights."""
+
+    e2: np.ndarray
+    e4: np.ndarray
+    e6: np.ndarray
+    w2: np.ndarray
+    w4: np.ndarray
+    w6: np.ndarray
+    w22: np.ndarray
+    w42: np.ndarray
+    w222: np.ndarray
+    n: np.ndarray
+
+    def __add__(self, other: _Sums) -> _Sums:  # type: ignore[override]
+        return _Sums(*(a + b for a, b in zip(self, other, strict=True)))
+
+    def scale(self, f: float) -> _Sums:
+        return _Sums(*(a * f for a in self))
+
+
+def _cumulants(s: _Sums) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-unit-time cumulants c2, c4, c6 and the excess-kurtosis z-score, from pooled sums."""
+    w2 = s.w2[..., None] if s.w2.ndim < s.e2.ndim else s.w2
+    w4 = s.w4[..., None] if s.w4.ndim < s.e2.ndim else s.w4
+    w6 = s.w6[..., None] if s.w6.ndim < s.e2.ndim else s.w6
+    w22 = s.w22[..., None] if s.w22.ndim < s.e2.ndim else s.w22
+    w42 = s.w42[..., None] if s.w42.ndim < s.e2.ndim else s.w42
+    w222 = s.w222[..., None] if s.w222.ndim < s.e2.ndim else s.w222
+    n = s.n[..., None] if s.n.ndim < s.e2.ndim else s.n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c2 = np.where(w2 > 0, s.e2 / w2, 0.0)
+        c4 = np.where(w4 > 0, (s.e4 - 3.0 * c2**2 * w22) / w4, 0.0)
+        c6 = np.where(w6 > 0, (s.e6 - 15.0 * c4 * c2 * w42 - 15.0 * c2**3 * w222) / w6, 0.0)
+        # Excess kurtosis of the per-step residual and its standard error under a Gaussian null.
+        per_step_k2 = c2 * w2 / np.maximum(n, 1)
+        per_step_k4 = c4 * w4 / np.maximum(n, 1)
+        gamma = np.where(per_step_k2 > 0, per_step_k4 / np.maximum(per_step_k2, 1e-300) ** 2, 0.0)
+        z = gamma / np.sqrt(24.0 / np.maximum(n, 1))
+    return c2, c4, c6, z
+
+
+def jump_parameters(
+    m2: np.ndarray,
+    m4: np.ndarray,
+    m6: np.ndarray,
+    *,
+    jump_var: np.ndarray | None = None,
+    min_jump_var: np.ndarray | float = 0.0,
+    max_rate: float = np.inf,
+    floor: float = 1e-12,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq 8–9 with every division guarded: returns ``(jump_var, jump_rate, diffusion)``.
+
+    ``M4 <= 0`` (or ``M6 <= 0``) means no identifiable jumps: ``lambda = sigma_b**2 = 0``.
+    A given ``jump_var`` (pooled) replaces ``M6 / (5 M4)``. ``min_jump_var`` and ``max_rate``
+    bound the jumps to what is identifiable (larger than a step's noise, rarer than every step).
+    """
+    m2, m4, m6 = np.asarray(m2, float), np.asarray(m4, float), np.asarray(m6, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if jump_var is None:
+            jv = np.where((m4 > 0) & (m6 > 0), m6 / (5.0 * m4), 0.0)
+        else:
+            jv = np.broadcast_to(np.asarray(jump_var, float), m4.shape)
+            jv = np.where(m4 > 0, jv, 0.0)
+        jv = np.where(jv > 0, np.maximum(jv, min_jump_var), 0.0)
+        lam = np.where(jv > 0, m4 / (3.0 * jv**2), 0.0)
+    lam = np.clip(np.nan_to_num(lam, nan=0.0, posinf=0.0), 0.0, max_rate)
+    jv = np.where(lam > 0, jv, 0.0)
+    diffusion = np.maximum(m2 - lam * jv, floor)
+    return jv, lam, diffusion
+
+
+class KramersMoyal(Estimator):
+    """Time-local and whole-record Kramers–Moyal estimates of a trajectory (eq 4–9).
+
+    Parameters
+    ----------
+    window : float
+        Width of the time-local window in seconds.
+    mode : {"centred", "causal"}
+        Centred windows for offline analysis, causal (past-only) ones for online use.
+    correction : bool
+        Apply the finite-dt drift correction (module docstring). ``False`` gives the raw
+        eq 8–9 on raw moments, as the paper writes them.
+    jump_method : {"mixture", "moments"}
+        ``"moments"`` reads the jump parameters off the residual cumulants (eq 8–9).
+        ``"mixture"`` (default) starts there and refines them to the maximum-likelihood
+        estimate of the residuals' Poisson–Gaussian law (eq 3 without the drift) by EM, which is
+        far less noisy than the M6/M4 ratio; the neighbours' jumps are then cleaned out of the
+        drift estimate (``n_clean`` rounds). Time-local values come from the same fit's per-step
+        posteriors (expected jump counts, diffusion evidence).
+    drift_window : float
+        Neighbourhood (seconds) whose leave-one-out mean velocity detrends each increment.
+    shrinkage : float
+        Prior weight (seconds of whole-record data) added to each local window.
+    pool_jump_var : bool
+        Use the whole-record jump variance for every local window.
+    kurtosis_z : float
+        ``"moments"``: report jumps only where the residual excess kurtosis exceeds this many
+        standard errors (a Gaussian null), instead of a huge lambda from noise.
+    n_clean : int
+        ``"mixture"``: rounds of cleaning jumps out of the drift estimate.
+    diffusion_floor : float
+        Lower bound on sigma**2 (m²/s).
+    min_samples : int
+        Shortest trajectory accepted.
+
+    Attributes
+    ----------
+    t_ : (T-1,) end time of each step (s), the time stamp of the local estimates.
+    m1_, m2_, m4_, m6_ : (T-1, D) raw windowed moments ``sum(d**n) / sum(dt)``.
+    jump_var_, jump_rate_, diffusion_ : (T-1, D) time-local sigma_b² (m²), lambda (1/s),
+        sigma² (m²/s).
+    global_ : KMSummary, the whole-record estimate.
+    residuals_ : (T-1, D) detrended increments (m).
+    residual_scale_ : (T-1, D) the residuals' diffusion-only standard deviation (m).
+    step_weight_ : (T-1,) the residuals' diffusion variance per unit sigma² (s): the step's
+        own dt plus the noise of the drift estimate subtracted from it.
+    jump_count_ : (T-1, D) posterior expected jumps per step (``"mixture"``; else None).
+
+    Notes
+    -----
+    The leave-one-out drift uses future neighbours whose own drift depends on this step's
+    noise when the drift is mean-reverting (``theta (g - x)``); that inflates sigma² by about
+    ``(1 + theta dt / 2)**2`` (+5 % at theta = 1/s, +13 % at 2.5/s, 20 Hz). A goal-aware fit
+    (:mod:`psychic.sindy`) has no such term.
+    """
+
+    def __init__(
+        self,
+        window: float = 4.0,
+        *,
+        mode: str = "centred",
+        correction: bool = True,
+        jump_method: str = "mixture",
+        drift_window: float = 0.4,
+        shrinkage: float = 2.0,
+        pool_jump_var: bool = True,
+        kurtosis_z: float = 2.0,
+        n_clean: int = 2,
+        diffusion_floor: float = 1e-12,
+        min_samples: int = 10,
+    ) -> None:
+        self.window = window
+        self.mode = mode
+        self.correction = correction
+        self.jump_method = jump_method
+        self.drift_window = drift_window
+        self.shrinkage = shrinkage
+        self.pool_jump_var = pool_jump_var
+        self.kurtosis_z = kurtosis_z
+        self.n_clean = n_clean
+        self.diffusion_floor = diffusion_floor
+        self.min_samples = min_samples
+
+    def _check_params(self) -> None:
+        as_positive("window", self.window)
+        as_choice("mode", self.mode, ("centred", "causal"))
+        as_choice("jump_method", self.jump_method, ("mixture", "moments"))
+        as_positive("drift_window", self.drift_window)
+        as_positive("shrinkage", self.shrinkage, allow_zero=True)
+        as_positive("kurtosis_z", self.kurtosis_z, allow_zero=True)
+        as_int("n_clean", self.n_clean, minimum=0)
+        as_positive("diffusion_floor", self.diffusion_floor)
+        as_int("min_samples", self.min_samples, minimum=4)
+        for name in ("correction", "pool_jump_var"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValidationError(f"{name}: expected True or False, got {getattr(self, name)!r}")
+
+    def fit(self, traj: Trajectory) -> KramersMoyal:
+        """Estimate moments and jump-diffusion parameters of ``traj``; returns ``self``."""
+        self._check_params()
+        traj = check_trajectory(traj, min_samples=self.min_samples)
+        d = traj.increments
+        dt = traj.dt
+        te = traj.t[1:]
+        n, dim = d.shape
+        total = float(dt.sum())
+        shrink = self.shrinkage / total
+
+        a, b = window_bounds(te, self.window, self.mode, min_count=3)
+        tw = window_sum(dt, a, b)[:, None]
+        self.t_ = te
+        raw_local = [window_sum(d**p, a, b) for p in (1, 2, 4, 6)]
+        raw_whole = [np.sum(d**p, axis=0) for p in (1, 2, 4, 6)]
+        self.m1_, self.m2_, self.m4_, self.m6_ = (s / tw for s in raw_local)
+        raw = [s / total for s in raw_whole]
+        self.jump_count_ = None
+
+        if not self.correction:
+            self.residuals_ = d - self.m1_ * dt[:, None]
+            self.residual_scale_ = np.sqrt(np.maximum(self.m2_, 0) * dt[:, None])
+            self.step_weight_ = dt.copy()
+            jvg, lamg, difg = jump_parameters(raw[1], raw[2], raw[3], floor=self.diffusion_floor)
+            self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg)
+            den = tw + shrink * total
+            loc = [(raw_local[k] + shrink * raw_whole[k]) / den for k in (1, 2, 3)]
+            self.jump_var_, self.jump_rate_, self.diffusion_ = jump_parameters(
+                *loc, jump_var=jvg if self.pool_jump_var else None, floor=self.diffusion_floor
+            )
+            self.n_features_in_ = dim
+            return self
+
+        cleaned = np.zeros_like(d)
+        resid, sums = self._residual_sums(d, cleaned, dt, te)
+        whole = _Sums(*(np.sum(s, axis=0) for s in sums))
+        c2g, c4g, c6g, zg = _cumulants(whole)
+        c4g = np.where(zg > self.kurtosis_z, c4g, 0.0)
+        dt_mean = total / n
+        guards = {"min_jump_var": 4.0 * c2g * dt_mean, "max_rate": 0.5 / dt_mean}
+        jvg, lamg, difg = jump_parameters(c2g, c4g, c6g, floor=self.diffusion_floor, **guards)
+
+        if self.jump_method == "moments":
+            local = _Sums(*(window_sum(s, a, b) for s in sums))
+            if shrink > 0:
+                local = local + whole.scale(shrink)
+            c2, c4, c6, z = _cumulants(local)
+            c4 = np.where(z > self.kurtosis_z, c4, 0.0)
+            self.jump_var_, self.jump_rate_, self.diffusion_ = jump_parameters(
+                c2, c4, c6, jump_var=jvg if self.pool_jump_var else None, floor=self.diffusion_floor, **guards
+            )
+            self.residuals_ = resid
+            self.residual_scale_ = np.sqrt(self.diffusion_ * sums.w2[:, None])
+            self.step_weight_ = sums.w2
+            self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg)
+            self.n_features_in_ = dim
+            return self
+
+        fits = []
+        init = [(float(difg[k]), float(lamg[k]), float(jvg[k])) for k in range(dim)]
+        for _ in range(self.n_clean + 1):
+            fits = [
+                fit_jump_mixture(resid[:, k], dt, sums.w2, init[k], floor=self.diffusion_floor)
+                for k in range(dim)
+            ]
+            init = [(f.diffusion, f.jump_rate, f.jump_var) for f in fits]
+            cleaned = np.column_stack([f.jump_mean for f in fits])
+            resid, sums = self._residual_sums(d, cleaned, dt, te)
+        # The last fit's posteriors belong to the last residuals: refit once more on them.
+        fits = [
+            fit_jump_mixture(resid[:, k], dt, sums.w2, init[k], floor=self.diffusion_floor)
+            for k in range(dim)
+        ]
+        difg = np.array([f.diffusion for f in fits])
+        lamg = np.array([f.jump_rate for f in fits])
+        jvg = np.array([f.jump_var for f in fits])
+        counts = np.column_stack([f.jumps for f in fits])
+        dif_part = np.column_stack([f.diffusion_part for f in fits])
+        jump_part = np.column_stack([f.jump_part for f in fits])
+
+        n_w = window_sum(np.ones(n), a, b)[:, None]
+        k_w = window_sum(counts, a, b)
+        self.jump_rate_ = (k_w + shrink * counts.sum(0)) / (tw + shrink * total)
+        self.diffusion_ = np.maximum(
+            (window_sum(dif_part, a, b) + shrink * dif_part.sum(0)) / (n_w + shrink * n), self.diffusion_floor
+        )
+        if self.pool_jump_var:
+            self.jump_var_ = np.broadcast_to(jvg, (n, dim)).copy()
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                num = window_sum(jump_part, a, b) + shrink * jump_part.sum(0)
+                den = k_w + shrink * counts.sum(0)
+                self.jump_var_ = np.where(den > 1e-12, num / np.maximum(den, 1e-300), 0.0)
+        self.jump_var_ = np.where(self.jump_rate_ > 0, self.jump_var_, 0.0)
+        self.residuals_ = resid
+        self.residual_scale_ = np.sqrt(self.diffusion_ * sums.w2[:, None])
+        self.step_weight_ = sums.w2
+        self.jump_count_ = counts
+        self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg)
+        self.n_features_in_ = dim
+        return self
+
+    def _residual_sums(
+        self, d: np.ndarray, cleaned: np.ndarray, dt: np.ndarray, te: np.ndarray
+    ) -> tuple[np.ndarray, _Sums]:
+        """Leave-one-out detrended residuals and the cumulant weights w_n of each step.
+
+        The neighbours' increments have their estimated jumps (``cleaned``) removed before
+        averaging, so a jump does not leak into its neighbours' residuals.
+        """
+        a, b = window_bounds(te, self.drift_window, self.mode, min_count=2, exclude_self=True)
+        c = d - cleaned
+        if self.mode == "centred":
+            nb_d = window_sum(c, a, b) - c
+            nb_t = window_sum(dt, a, b) - dt
+        else:
+            nb_d = window_sum(c, a, b)
+            nb_t = window_sum(dt, a, b)
+        # The first causal step has no past: detrend it with the next steps instead.
+        empty = nb_t <= 0
+        if np.any(empty):
+            a2, b2 = window_bounds(te, self.drift_window, "centred", min_count=2, exclude_self=True)
+            nb_d = np.where(empty[:, None], window_sum(c, a2, b2) - c, nb_d)
+            nb_t = np.where(empty, window_sum(dt, a2, b2) - dt, nb_t)
+        resid = d - dt[:, None] * nb_d / nb_t[:, None]
+        r = dt / nb_t
+        w2 = dt * (1.0 + r)
+        w4 = dt * (1.0 + r**3)
+        w6 = dt * (1.0 + r**5)
+        sums = _Sums(resid**2, resid**4, resid**6, w2, w4, w6, w2**2, w4 * w2, w2**3, np.ones_like(dt))
+        return resid, sums
+
+    # ------------------------------------------------------------ convenience
+    def summary(self) -> KMSummary:
+        check_fitted(self, "global_")
+        return self.global_
