@@ -47,6 +47,13 @@ def _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact):
     return p / s, A, B, V, ll
 
 
+def no_jump_fit(e: np.ndarray, a: np.ndarray, *, floor: float = 1e-12) -> MixtureFit:
+    """The pure-diffusion law (no jumps) in the same form as :func:`fit_jump_mixture`."""
+    e2 = e**2
+    zeros = np.zeros(e.shape[0])
+    return MixtureFit(max(float(np.mean(e2 / a)), floor), 0.0, 0.0, zeros, zeros, e2 / a, zeros, True, 0)
+
+
 def fit_jump_mixture(
     e: np.ndarray,
     dt: np.ndarray,
@@ -148,3 +155,70 @@ def jump_posterior(
     ks = np.arange(_k_max(lam * float(dt.max())) + 1)
     g = _posterior(e**2, dt, a, sigma2, lam, jump_var, ks, gammaln(ks + 1.0))[0]
     return 1.0 - g[:, 0]
+
+
+def fit_local_mixture(
+    e: np.ndarray,
+    dt: np.ndarray,
+    a: np.ndarray,
+    window: tuple[np.ndarray, np.ndarray],
+    start: MixtureFit,
+    *,
+    shrink: float,
+    pool_jump_var: bool,
+    n_iter: int = 8,
+    min_jump_ratio: float = 4.0,
+    max_jump_prob: float = 0.5,
+    floor: float = 1e-12,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Windowed EM: per-step (sigma2, lam, jump_var) from each step's window of posteriors.
+
+    Each E-step uses the step's own local parameters, so a record whose diffusion or jump rate
+    changes is not explained by one stationary law (which would mistake a noisier stretch for
+    extra jumps). ``shrink`` is the weight of the whole-record sums, as a fraction of them.
+    Returns local ``(sigma2, lam, jump_var, expected_jumps)``, each (n,).
+    """
+    from ._windows import window_sum
+
+    lo, hi = window
+    n = e.shape[0]
+    e2 = e**2
+    if start.jump_rate == 0.0:
+        s2 = (window_sum(start.diffusion_part, lo, hi) + shrink * start.diffusion_part.sum()) / (
+            window_sum(np.ones(n), lo, hi) + shrink * n
+        )
+        zeros = np.zeros(n)
+        return np.maximum(s2, floor), zeros, zeros, zeros
+    sigma2 = np.full(n, start.diffusion)
+    lam = np.full(n, start.jump_rate)
+    jv = np.full(n, start.jump_var)
+    n_w = window_sum(np.ones(n), lo, hi) + shrink * n
+    t_w = window_sum(dt, lo, hi) + shrink * float(dt.sum())
+    a_med = float(np.median(a))
+    counts = start.jumps
+    for _ in range(n_iter):
+        ks = np.arange(_k_max(float(np.max(lam * dt))) + 1)
+        log_fact = gammaln(ks + 1.0)
+        A = sigma2 * a
+        B = ks[None, :] * jv[:, None]
+        V = np.maximum(A[:, None] + B, 1e-300)
+        mu = np.maximum(lam * dt, 1e-300)
+        logp = ks[None, :] * np.log(mu)[:, None] - mu[:, None] - log_fact[None, :]
+        logp = logp - 0.5 * (np.log(2 * np.pi * V) + e2[:, None] / V)
+        logp -= logp.max(axis=1, keepdims=True)
+        g = np.exp(logp)
+        g /= g.sum(axis=1, keepdims=True)
+        EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
+        EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
+        dpart = (g * EG2).sum(axis=1) / a
+        counts = (g * ks[None, :]).sum(axis=1)
+        jpart = (g[:, 1:] * EJ2[:, 1:]).sum(axis=1)
+        sigma2 = np.maximum((window_sum(dpart, lo, hi) + shrink * dpart.sum()) / n_w, floor)
+        k_w = window_sum(counts, lo, hi) + shrink * counts.sum()
+        lam = np.minimum(k_w / t_w, max_jump_prob / np.maximum(dt, 1e-300))
+        if pool_jump_var:
+            jv = np.full(n, jpart.sum() / max(counts.sum(), 1e-300))
+        else:
+            jv = (window_sum(jpart, lo, hi) + shrink * jpart.sum()) / np.maximum(k_w, 1e-300)
+        jv = np.maximum(jv, min_jump_ratio * sigma2 * a_med)
+    return sigma2, lam, np.where(lam > 0, jv, 0.0), counts

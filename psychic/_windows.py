@@ -18,9 +18,12 @@ def window_bounds(
     n = times.shape[0]
     idx = np.arange(n)
     extra = 1 if exclude_self else 0
+    # Steps exactly on a window edge (regular sampling makes many) are included whatever the
+    # rounding of the time stamps, so shifting the clock does not change any window.
+    eps = 1e-6 * float(np.median(np.diff(times))) if n > 1 else 0.0
     if mode == "centred":
-        a = np.searchsorted(times, times - 0.5 * width, side="left")
-        b = np.searchsorted(times, times + 0.5 * width, side="right")
+        a = np.searchsorted(times, times - 0.5 * width - eps, side="left")
+        b = np.searchsorted(times, times + 0.5 * width + eps, side="right")
         need = min_count + extra
         short = (b - a) < need
         if np.any(short):
@@ -31,7 +34,7 @@ def window_bounds(
             a = np.where(short, np.minimum(a, a_min), a)
             b = np.where(short, np.maximum(b, b_min), b)
     elif mode == "causal":
-        a = np.searchsorted(times, times - width, side="right")
+        a = np.searchsorted(times, times - width + eps, side="right")
         b = idx + 1 if not exclude_self else idx
         if exclude_self:
             # Past-only window; step i is not in it.

@@ -43,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._base import Estimator
-from ._mixture import fit_jump_mixture
+from ._mixture import fit_jump_mixture, fit_local_mixture, no_jump_fit
 from ._validation import as_choice, as_int, as_positive, check_fitted
 from ._windows import window_bounds, window_sum
 from .exceptions import InsufficientDataError, ValidationError
@@ -170,8 +170,9 @@ class KramersMoyal(Estimator):
         ``"mixture"`` (default) starts there and refines them to the maximum-likelihood
         estimate of the residuals' Poisson–Gaussian law (eq 3 without the drift) by EM, which is
         far less noisy than the M6/M4 ratio; the neighbours' jumps are then cleaned out of the
-        drift estimate (``n_clean`` rounds). Time-local values come from the same fit's per-step
-        posteriors (expected jump counts, diffusion evidence).
+        drift estimate (``n_clean`` rounds). Time-local values come from a windowed EM started
+        from the whole-record fit: each step's posterior uses its own window's parameters, so a
+        stretch with more diffusion is not mistaken for one with more jumps.
     drift_window : float
         Neighbourhood (seconds) whose leave-one-out mean velocity detrends each increment.
     shrinkage : float
@@ -309,41 +310,50 @@ class KramersMoyal(Estimator):
             self.n_features_in_ = dim
             return self
 
-        fits = []
+        # Axes whose residuals show no significant excess kurtosis have no identifiable jumps:
+        # the EM would only spend its iterations driving lambda to zero.
+        jumpy = zg > self.kurtosis_z
         init = [(float(difg[k]), float(lamg[k]), float(jvg[k])) for k in range(dim)]
-        for _ in range(self.n_clean + 1):
-            fits = [
-                fit_jump_mixture(resid[:, k], dt, sums.w2, init[k], floor=self.diffusion_floor)
-                for k in range(dim)
-            ]
+
+        def fit_axes(resid: np.ndarray, w2: np.ndarray) -> list:
+            out = []
+            for k in range(dim):
+                if jumpy[k]:
+                    out.append(fit_jump_mixture(resid[:, k], dt, w2, init[k], floor=self.diffusion_floor))
+                else:
+                    out.append(no_jump_fit(resid[:, k], w2, floor=self.diffusion_floor))
+            return out
+
+        fits = fit_axes(resid, sums.w2)
+        for _ in range(self.n_clean):
+            if all(f.jump_rate == 0.0 for f in fits):
+                break  # nothing to clean out of the drift estimate
             init = [(f.diffusion, f.jump_rate, f.jump_var) for f in fits]
             cleaned = np.column_stack([f.jump_mean for f in fits])
             resid, sums = self._residual_sums(d, cleaned, dt, te)
-        # The last fit's posteriors belong to the last residuals: refit once more on them.
-        fits = [
-            fit_jump_mixture(resid[:, k], dt, sums.w2, init[k], floor=self.diffusion_floor)
-            for k in range(dim)
-        ]
+            fits = fit_axes(resid, sums.w2)
         difg = np.array([f.diffusion for f in fits])
         lamg = np.array([f.jump_rate for f in fits])
         jvg = np.array([f.jump_var for f in fits])
         counts = np.column_stack([f.jumps for f in fits])
-        dif_part = np.column_stack([f.diffusion_part for f in fits])
-        jump_part = np.column_stack([f.jump_part for f in fits])
 
-        n_w = window_sum(np.ones(n), a, b)[:, None]
-        k_w = window_sum(counts, a, b)
-        self.jump_rate_ = (k_w + shrink * counts.sum(0)) / (tw + shrink * total)
-        self.diffusion_ = np.maximum(
-            (window_sum(dif_part, a, b) + shrink * dif_part.sum(0)) / (n_w + shrink * n), self.diffusion_floor
-        )
-        if self.pool_jump_var:
-            self.jump_var_ = np.broadcast_to(jvg, (n, dim)).copy()
-        else:
-            with np.errstate(invalid="ignore", divide="ignore"):
-                num = window_sum(jump_part, a, b) + shrink * jump_part.sum(0)
-                den = k_w + shrink * counts.sum(0)
-                self.jump_var_ = np.where(den > 1e-12, num / np.maximum(den, 1e-300), 0.0)
+        # Time-local values: a windowed EM started from the whole-record fit.
+        local = [
+            fit_local_mixture(
+                resid[:, k],
+                dt,
+                sums.w2,
+                (a, b),
+                fits[k],
+                shrink=shrink,
+                pool_jump_var=self.pool_jump_var,
+                floor=self.diffusion_floor,
+            )
+            for k in range(dim)
+        ]
+        self.diffusion_ = np.column_stack([loc[0] for loc in local])
+        self.jump_rate_ = np.column_stack([loc[1] for loc in local])
+        self.jump_var_ = np.column_stack([loc[2] for loc in local])
         self.jump_var_ = np.where(self.jump_rate_ > 0, self.jump_var_, 0.0)
         self.residuals_ = resid
         self.residual_scale_ = np.sqrt(self.diffusion_ * sums.w2[:, None])
