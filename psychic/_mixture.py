@@ -18,6 +18,7 @@ class MixtureFit(NamedTuple):
     jump_rate: float  # lambda, 1/s
     jump_var: float  # sigma_b**2, m²
     jumps: np.ndarray  # (n,) posterior mean jump count per step
+    jump_prob: np.ndarray  # (n,) posterior probability of at least one jump
     jump_mean: np.ndarray  # (n,) posterior mean jump displacement E[J | e] (m)
     diffusion_part: np.ndarray  # (n,) E[G**2 | e] / a, per-step diffusion evidence (m²/s)
     jump_part: np.ndarray  # (n,) E[J**2 | e] (m²)
@@ -51,7 +52,9 @@ def no_jump_fit(e: np.ndarray, a: np.ndarray, *, floor: float = 1e-12) -> Mixtur
     """The pure-diffusion law (no jumps) in the same form as :func:`fit_jump_mixture`."""
     e2 = e**2
     zeros = np.zeros(e.shape[0])
-    return MixtureFit(max(float(np.mean(e2 / a)), floor), 0.0, 0.0, zeros, zeros, e2 / a, zeros, True, 0)
+    return MixtureFit(
+        max(float(np.mean(e2 / a)), floor), 0.0, 0.0, zeros, zeros, zeros, e2 / a, zeros, True, 0
+    )
 
 
 def fit_jump_mixture(
@@ -66,7 +69,7 @@ def fit_jump_mixture(
     max_jump_prob: float = 0.5,
     lrt_threshold: float = 9.21,
     max_iter: int = 200,
-    tol: float = 1e-8,
+    tol: float = 1e-6,
     floor: float = 1e-12,
 ) -> MixtureFit:
     """EM for ``(sigma2, lam, jump_var)`` of one axis from residuals ``e`` over ``dt``.
@@ -84,25 +87,33 @@ def fit_jump_mixture(
     """
     e2 = e**2
     n = e.shape[0]
-    sigma2 = max(float(init[0]), floor)
-    lam = max(float(init[1]), 0.0)
-    jv = max(float(init[2]), 0.0)
-    # Start the jump component where it can take hold: at least a few steps' noise.
-    if lam <= 0 or jv <= 0:
-        lam, jv = 0.5, 16.0 * sigma2 * float(np.median(a))
+    # A robust start: the moment estimate (``init``) is unreliable exactly where EM is needed
+    # (few or non-Gaussian jumps), and a start with sigma2 at the floor never recovers.
+    u = e / np.sqrt(a)
+    robust_s2 = (1.482602218505602 * float(np.median(np.abs(u - np.median(u))))) ** 2
+    sigma2 = max(robust_s2, floor) if robust_s2 > 0 else max(float(init[0]), floor)
+    big = e2 > 16.0 * sigma2 * a  # beyond 4 robust standard deviations
+    if big.sum() >= 1:
+        lam = float(big.sum()) / float(dt.sum())
+        jv = max(float(np.mean(e2[big] - sigma2 * a[big])), 16.0 * sigma2 * float(np.median(a)))
+    else:
+        lam = max(float(init[1]), 0.0)
+        jv = max(float(init[2]), 0.0)
+        if lam <= 0 or jv <= 0:
+            lam, jv = 0.5, 16.0 * sigma2 * float(np.median(a))
     total_t = float(dt.sum())
     a_med = float(np.median(a))
     dt_mean = total_t / n
     pw = float(prior_weight) if prior is not None else 0.0
     p_s2, p_lam, p_jv = prior if prior is not None else (0.0, 0.0, 0.0)
     n_prior = pw / dt_mean  # pseudo-steps
-    prev = -np.inf
+    prev = np.array([sigma2, lam, jv])
     converged = False
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
         ks = np.arange(_k_max(lam * float(dt.max())) + 1)
         log_fact = gammaln(ks + 1.0)
-        g, A, B, V, ll = _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact)
+        g, A, B, V, _ = _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact)
         EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
         EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
         sigma2 = max(float((np.sum((g * EG2).sum(axis=1) / a) + n_prior * p_s2) / (n + n_prior)), floor)
@@ -115,10 +126,12 @@ def fit_jump_mixture(
             lam, jv = 0.0, 0.0
             sigma2 = max(float(np.sum(e2 / a) / n), floor)
             break
-        if abs(ll - prev) <= tol * max(1.0, abs(ll)):
+        # Relative parameter change: invariant to the units of e (a log-likelihood is not).
+        now = np.array([sigma2, lam, jv])
+        if np.max(np.abs(now - prev) / np.maximum(np.abs(now), 1e-300)) <= tol:
             converged = True
             break
-        prev = ll
+        prev = now
     if lam > 0.0 and lrt_threshold > 0 and prior is None:
         ks = np.arange(_k_max(lam * float(dt.max())) + 1)
         ll_mix = _posterior(e2, dt, a, sigma2, lam, jv, ks, gammaln(ks + 1.0))[4]
@@ -128,7 +141,7 @@ def fit_jump_mixture(
             lam, jv, sigma2 = 0.0, 0.0, s2_0
     if lam == 0.0:
         zeros = np.zeros(n)
-        return MixtureFit(sigma2, 0.0, 0.0, zeros, zeros, e2 / a, zeros, True, it)
+        return MixtureFit(sigma2, 0.0, 0.0, zeros, zeros, zeros, e2 / a, zeros, True, it)
     ks = np.arange(_k_max(lam * float(dt.max())) + 1)
     g, A, B, V, _ = _posterior(e2, dt, a, sigma2, lam, jv, ks, gammaln(ks + 1.0))
     EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
@@ -138,6 +151,7 @@ def fit_jump_mixture(
         lam,
         jv,
         jumps=(g * ks[None, :]).sum(axis=1),
+        jump_prob=1.0 - g[:, 0],
         jump_mean=(g * (B / V)).sum(axis=1) * e,
         diffusion_part=(g * EG2).sum(axis=1) / a,
         jump_part=(g * EJ2).sum(axis=1),

@@ -104,7 +104,7 @@ def km_report(traj, km, det) -> str:
     if idx.size > 40:
         lines.append(f"  ... {idx.size - 40} more")
     overall = "jumpy" if det.verdict_.count("jumpy") * 2 > len(det.verdict_) else "diffusive"
-    lines += ["", f"Verdict (Q-ratio over lags 1-10): {overall} operator"]
+    lines += ["", f"Verdict (Q-ratio over lags 1-5): {overall} operator"]
     return "\n".join(lines)
 
 

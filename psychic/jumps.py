@@ -21,9 +21,11 @@ Synchronous (all-axes) jumps are steps flagged on every axis, or steps whose joi
 is in the window's budget and whose residuals are jointly significant (chi-square on D dof at
 ``sync_alpha``) with every axis at least ``sync_z`` standard deviations out.
 
-The Q-ratio ``Q(tau) = M6(tau) / (5 M4(tau))`` of detrended increments over lags ``tau``: flat
-(log-log slope near 0) when jumps dominate, growing like ``sigma**2 tau`` (slope 1) when the
-record is diffusive.
+The Q-ratio ``Q(tau) = M6(tau) / (5 M4(tau))`` of detrended increments over lags ``tau`` (1 to
+5 steps by default): flat (log-log slope near 0) when jumps dominate, growing like
+``sigma**2 tau`` (slope 1) when the record is diffusive. Longer lags are avoided: at lags near
+``1/theta`` a mean-reverting drift feeds each lag's own noise back into its detrending and
+steepens the slope of even a jumpy record.
 """
 
 from __future__ import annotations
@@ -58,35 +60,37 @@ class QRatio(NamedTuple):
 
 def q_ratio(
     traj: Trajectory,
-    lags: Sequence[int] = tuple(range(1, 11)),
+    lags: Sequence[int] = tuple(range(1, 6)),
     *,
-    residuals: np.ndarray | None = None,
     slope_threshold: float = 0.5,
 ) -> QRatio:
     """Q-ratio test that classifies each axis of a record as jumpy or diffusive.
 
-    ``residuals`` (T-1, D) are detrended one-step increments (``KramersMoyal().residuals_`` by
-    default); the lag-k increment is the sum of k consecutive ones, so drift does not grow Q.
+    The lag-k increment ``x[i+k] - x[i]`` is detrended by the mean velocity of the segments of
+    ``m = max(k, 4)`` steps on either side of it, so the drift of a reach does not grow Q; that
+    estimate's own noise only adds diffusion (slope stays 1 for a diffusive record).
     """
     traj = check_trajectory(traj, min_samples=12)
     lag_arr = np.unique(np.asarray([as_int("lags[i]", int(k), minimum=1) for k in lags]))
     if lag_arr.size < 2:
         raise ValidationError(f"lags: expected at least two distinct positive lags, got {list(lags)}")
-    if residuals is None:
-        residuals = KramersMoyal().fit(traj).residuals_
-    n = residuals.shape[0]
-    if lag_arr.max() >= n // 2:
-        raise ValidationError(f"lags: largest lag {lag_arr.max()} too long for {n} steps (< {n // 2})")
-    c = np.concatenate([np.zeros((1, residuals.shape[1])), np.cumsum(residuals, axis=0)])
-    ct = np.concatenate([[0.0], np.cumsum(traj.dt)])
-    q = np.empty((lag_arr.size, residuals.shape[1]))
+    n = traj.n_samples
+    if 2 * max(int(lag_arr.max()), 4) + int(lag_arr.max()) >= n - 2:
+        raise ValidationError(f"lags: largest lag {lag_arr.max()} too long for a record of {n} samples")
+    x, t = traj.x, traj.t
+    q = np.empty((lag_arr.size, traj.n_axes))
     tau = np.empty(lag_arr.size)
     for i, k in enumerate(lag_arr):
-        r = c[k:] - c[:-k]
+        m = max(int(k), 4)
+        lo = np.arange(m, n - k - m)
+        hi = lo + k
+        span = t[hi] - t[lo]
+        v = (x[lo] - x[lo - m] + x[hi + m] - x[hi]) / (t[lo] - t[lo - m] + t[hi + m] - t[hi])[:, None]
+        r = x[hi] - x[lo] - v * span[:, None]
         m4 = np.sum(r**4, axis=0)
         m6 = np.sum(r**6, axis=0)
         q[i] = np.where(m4 > 0, m6 / (5.0 * np.maximum(m4, 1e-300)), 0.0)
-        tau[i] = float(np.mean(ct[k:] - ct[:-k]))
+        tau[i] = float(np.mean(span))
     with np.errstate(divide="ignore"):
         logq = np.log(np.maximum(q, 1e-300))
     lt = np.log(tau)
@@ -173,7 +177,7 @@ class JumpDetector(Estimator):
         dt = traj.dt
         # Standardise by a robust (MAD) scale per window: the residual per unit diffusion
         # weight is N(0, sigma**2) off the jumps, and jumps are a few per cent of steps.
-        u = e / np.sqrt(km.step_weight_)[:, None]
+        u = e / np.sqrt(km.step_weight_)
         z = np.zeros_like(e)
         for lo, hi in _blocks(n, self.window):
             mad = 1.482602218505602 * np.median(np.abs(u[lo:hi] - np.median(u[lo:hi], axis=0)), axis=0)
@@ -181,7 +185,9 @@ class JumpDetector(Estimator):
             z[lo:hi] = (u[lo:hi] - np.median(u[lo:hi], axis=0)) / mad
         post = np.column_stack(
             [
-                jump_posterior(e[:, k], dt, km.step_weight_, g.diffusion[k], g.jump_rate[k], g.jump_var[k])
+                jump_posterior(
+                    e[:, k], dt, km.step_weight_[:, k], g.diffusion[k], g.jump_rate[k], g.jump_var[k]
+                )
                 for k in range(dim)
             ]
         )
@@ -220,7 +226,8 @@ class JumpDetector(Estimator):
         self.joint_scores_ = joint
         self.jumps_ = jumps
         self.synchronous_ = sync
-        self.q_ratio_ = q_ratio(traj, lags=tuple(range(1, min(11, n // 2))), residuals=e)
+        max_lag = max(2, min(5, (traj.n_samples - 11) // 3))
+        self.q_ratio_ = q_ratio(traj, lags=tuple(range(1, max_lag + 1)))
         self.verdict_ = self.q_ratio_.verdict
         self.n_features_in_ = dim
         return self

@@ -103,13 +103,7 @@ class _Sums(NamedTuple):
 
 def _cumulants(s: _Sums) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-unit-time cumulants c2, c4, c6 and the excess-kurtosis z-score, from pooled sums."""
-    w2 = s.w2[..., None] if s.w2.ndim < s.e2.ndim else s.w2
-    w4 = s.w4[..., None] if s.w4.ndim < s.e2.ndim else s.w4
-    w6 = s.w6[..., None] if s.w6.ndim < s.e2.ndim else s.w6
-    w22 = s.w22[..., None] if s.w22.ndim < s.e2.ndim else s.w22
-    w42 = s.w42[..., None] if s.w42.ndim < s.e2.ndim else s.w42
-    w222 = s.w222[..., None] if s.w222.ndim < s.e2.ndim else s.w222
-    n = s.n[..., None] if s.n.ndim < s.e2.ndim else s.n
+    w2, w4, w6, w22, w42, w222, n = s.w2, s.w4, s.w6, s.w22, s.w42, s.w222, s.n
     with np.errstate(divide="ignore", invalid="ignore"):
         c2 = np.where(w2 > 0, s.e2 / w2, 0.0)
         c4 = np.where(w4 > 0, (s.e4 - 3.0 * c2**2 * w22) / w4, 0.0)
@@ -169,10 +163,11 @@ class KramersMoyal(Estimator):
         ``"moments"`` reads the jump parameters off the residual cumulants (eq 8–9).
         ``"mixture"`` (default) starts there and refines them to the maximum-likelihood
         estimate of the residuals' Poisson–Gaussian law (eq 3 without the drift) by EM, which is
-        far less noisy than the M6/M4 ratio; the neighbours' jumps are then cleaned out of the
-        drift estimate (``n_clean`` rounds). Time-local values come from a windowed EM started
-        from the whole-record fit: each step's posterior uses its own window's parameters, so a
-        stretch with more diffusion is not mistaken for one with more jumps.
+        far less noisy than the M6/M4 ratio; neighbours that hold jumps are then down-weighted
+        in the drift estimate by their posterior (``n_clean`` rounds). Time-local values come
+        from a windowed EM started from the whole-record fit: each step's posterior uses its
+        own window's parameters, so a stretch with more diffusion is not mistaken for one with
+        more jumps.
     drift_window : float
         Neighbourhood (seconds) whose leave-one-out mean velocity detrends each increment.
     shrinkage : float
@@ -183,7 +178,7 @@ class KramersMoyal(Estimator):
         ``"moments"``: report jumps only where the residual excess kurtosis exceeds this many
         standard errors (a Gaussian null), instead of a huge lambda from noise.
     n_clean : int
-        ``"mixture"``: rounds of cleaning jumps out of the drift estimate.
+        ``"mixture"``: rounds of down-weighting jump steps in the drift estimate.
     diffusion_floor : float
         Lower bound on sigma**2 (m²/s).
     min_samples : int
@@ -198,8 +193,8 @@ class KramersMoyal(Estimator):
     global_ : KMSummary, the whole-record estimate.
     residuals_ : (T-1, D) detrended increments (m).
     residual_scale_ : (T-1, D) the residuals' diffusion-only standard deviation (m).
-    step_weight_ : (T-1,) the residuals' diffusion variance per unit sigma² (s): the step's
-        own dt plus the noise of the drift estimate subtracted from it.
+    step_weight_ : (T-1, D) the residuals' diffusion variance per unit sigma² (s): the
+        step's own dt plus the noise of the drift estimate subtracted from it.
     jump_count_ : (T-1, D) posterior expected jumps per step (``"mixture"``; else None).
 
     Notes
@@ -274,7 +269,7 @@ class KramersMoyal(Estimator):
         if not self.correction:
             self.residuals_ = d - self.m1_ * dt[:, None]
             self.residual_scale_ = np.sqrt(np.maximum(self.m2_, 0) * dt[:, None])
-            self.step_weight_ = dt.copy()
+            self.step_weight_ = np.broadcast_to(dt[:, None], d.shape).copy()
             jvg, lamg, difg = jump_parameters(raw[1], raw[2], raw[3], floor=self.diffusion_floor)
             self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg)
             den = tw + shrink * total
@@ -285,8 +280,8 @@ class KramersMoyal(Estimator):
             self.n_features_in_ = dim
             return self
 
-        cleaned = np.zeros_like(d)
-        resid, sums = self._residual_sums(d, cleaned, dt, te)
+        weights = np.ones_like(d)
+        resid, sums = self._residual_sums(d, weights, dt, te)
         whole = _Sums(*(np.sum(s, axis=0) for s in sums))
         c2g, c4g, c6g, zg = _cumulants(whole)
         c4g = np.where(zg > self.kurtosis_z, c4g, 0.0)
@@ -303,11 +298,7 @@ class KramersMoyal(Estimator):
             self.jump_var_, self.jump_rate_, self.diffusion_ = jump_parameters(
                 c2, c4, c6, jump_var=jvg if self.pool_jump_var else None, floor=self.diffusion_floor, **guards
             )
-            self.residuals_ = resid
-            self.residual_scale_ = np.sqrt(self.diffusion_ * sums.w2[:, None])
-            self.step_weight_ = sums.w2
-            self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg)
-            self.n_features_in_ = dim
+            self._finish(resid, sums, raw, KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg))
             return self
 
         # Axes whose residuals show no significant excess kurtosis have no identifiable jumps:
@@ -319,30 +310,31 @@ class KramersMoyal(Estimator):
             out = []
             for k in range(dim):
                 if jumpy[k]:
-                    out.append(fit_jump_mixture(resid[:, k], dt, w2, init[k], floor=self.diffusion_floor))
+                    out.append(
+                        fit_jump_mixture(resid[:, k], dt, w2[:, k], init[k], floor=self.diffusion_floor)
+                    )
                 else:
-                    out.append(no_jump_fit(resid[:, k], w2, floor=self.diffusion_floor))
+                    out.append(no_jump_fit(resid[:, k], w2[:, k], floor=self.diffusion_floor))
             return out
 
         fits = fit_axes(resid, sums.w2)
         for _ in range(self.n_clean):
             if all(f.jump_rate == 0.0 for f in fits):
-                break  # nothing to clean out of the drift estimate
+                break  # nothing to keep out of the drift estimate
             init = [(f.diffusion, f.jump_rate, f.jump_var) for f in fits]
-            cleaned = np.column_stack([f.jump_mean for f in fits])
-            resid, sums = self._residual_sums(d, cleaned, dt, te)
+            weights = np.column_stack([1.0 - f.jump_prob for f in fits])
+            resid, sums = self._residual_sums(d, weights, dt, te)
             fits = fit_axes(resid, sums.w2)
         difg = np.array([f.diffusion for f in fits])
         lamg = np.array([f.jump_rate for f in fits])
         jvg = np.array([f.jump_var for f in fits])
-        counts = np.column_stack([f.jumps for f in fits])
 
         # Time-local values: a windowed EM started from the whole-record fit.
         local = [
             fit_local_mixture(
                 resid[:, k],
                 dt,
-                sums.w2,
+                sums.w2[:, k],
                 (a, b),
                 fits[k],
                 shrink=shrink,
@@ -355,42 +347,55 @@ class KramersMoyal(Estimator):
         self.jump_rate_ = np.column_stack([loc[1] for loc in local])
         self.jump_var_ = np.column_stack([loc[2] for loc in local])
         self.jump_var_ = np.where(self.jump_rate_ > 0, self.jump_var_, 0.0)
-        self.residuals_ = resid
-        self.residual_scale_ = np.sqrt(self.diffusion_ * sums.w2[:, None])
-        self.step_weight_ = sums.w2
-        self.jump_count_ = counts
-        self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg)
-        self.n_features_in_ = dim
+        self._finish(resid, sums, raw, KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg))
+        self.jump_count_ = np.column_stack([loc[3] for loc in local])
         return self
 
-    def _residual_sums(
-        self, d: np.ndarray, cleaned: np.ndarray, dt: np.ndarray, te: np.ndarray
-    ) -> tuple[np.ndarray, _Sums]:
-        """Leave-one-out detrended residuals and the cumulant weights w_n of each step.
+    def _finish(self, resid: np.ndarray, sums: _Sums, raw: list, summary: KMSummary) -> None:
+        self.residuals_ = resid
+        self.step_weight_ = sums.w2
+        self.residual_scale_ = np.sqrt(self.diffusion_ * sums.w2)
+        self.global_ = summary
+        self.n_features_in_ = resid.shape[1]
 
-        The neighbours' increments have their estimated jumps (``cleaned``) removed before
-        averaging, so a jump does not leak into its neighbours' residuals.
+    def _residual_sums(
+        self, d: np.ndarray, weights: np.ndarray, dt: np.ndarray, te: np.ndarray
+    ) -> tuple[np.ndarray, _Sums]:
+        """Leave-one-out detrended residuals and the cumulant weights w_n of each step and axis.
+
+        Each step's drift is the weighted mean velocity of its neighbours, ``weights`` (n, D)
+        being the probability that a neighbour holds no jump, so a jump does not leak into its
+        neighbours' residuals. With ``r_i = dt_i sum_j w_j**2 dt_j / (sum_j w_j dt_j)**2`` the
+        drift estimate's own noise, ``w2 = dt (1 + r)`` exactly and ``w4, w6 = dt (1 + r**3),
+        dt (1 + r**5)`` (exact for equal weights; those terms are O(r**3) anyway).
         """
         a, b = window_bounds(te, self.drift_window, self.mode, min_count=2, exclude_self=True)
-        c = d - cleaned
-        if self.mode == "centred":
-            nb_d = window_sum(c, a, b) - c
-            nb_t = window_sum(dt, a, b) - dt
-        else:
-            nb_d = window_sum(c, a, b)
-            nb_t = window_sum(dt, a, b)
+        # A floor keeps every neighbourhood estimable when all of it looks like jumps.
+        w = np.maximum(weights, 1e-3)
+        wd = w * d
+        wt = w * dt[:, None]
+        wwt = w**2 * dt[:, None]
+
+        def nb(v: np.ndarray, lo: np.ndarray, hi: np.ndarray, centred: bool) -> np.ndarray:
+            s = window_sum(v, lo, hi)
+            return s - v if centred else s
+
+        centred = self.mode == "centred"
+        nb_d, nb_t, nb_tt = nb(wd, a, b, centred), nb(wt, a, b, centred), nb(wwt, a, b, centred)
         # The first causal step has no past: detrend it with the next steps instead.
-        empty = nb_t <= 0
+        empty = nb_t[:, 0] <= 0
         if np.any(empty):
             a2, b2 = window_bounds(te, self.drift_window, "centred", min_count=2, exclude_self=True)
-            nb_d = np.where(empty[:, None], window_sum(c, a2, b2) - c, nb_d)
-            nb_t = np.where(empty, window_sum(dt, a2, b2) - dt, nb_t)
-        resid = d - dt[:, None] * nb_d / nb_t[:, None]
-        r = dt / nb_t
-        w2 = dt * (1.0 + r)
-        w4 = dt * (1.0 + r**3)
-        w6 = dt * (1.0 + r**5)
-        sums = _Sums(resid**2, resid**4, resid**6, w2, w4, w6, w2**2, w4 * w2, w2**3, np.ones_like(dt))
+            nb_d[empty] = nb(wd, a2, b2, True)[empty]
+            nb_t[empty] = nb(wt, a2, b2, True)[empty]
+            nb_tt[empty] = nb(wwt, a2, b2, True)[empty]
+        dtc = dt[:, None]
+        resid = d - dtc * nb_d / nb_t
+        r = dtc * nb_tt / nb_t**2
+        w2 = dtc * (1.0 + r)
+        w4 = dtc * (1.0 + r**3)
+        w6 = dtc * (1.0 + r**5)
+        sums = _Sums(resid**2, resid**4, resid**6, w2, w4, w6, w2**2, w4 * w2, w2**3, np.ones_like(resid))
         return resid, sums
 
     # ------------------------------------------------------------ convenience

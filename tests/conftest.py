@@ -5,7 +5,6 @@ from __future__ import annotations
 import functools
 import os
 
-import numpy as np
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -26,12 +25,3 @@ def sim():
         return _sim(scenario, seed, tuple(sorted(params.items())))
 
     return make
-
-
-def pooled_prf(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
-    tp = int(np.sum(pred & truth))
-    fp = int(np.sum(pred & ~truth))
-    fn = int(np.sum(~pred & truth))
-    p = tp / max(tp + fp, 1)
-    r = tp / max(tp + fn, 1)
-    return p, r, 2 * p * r / max(p + r, 1e-12)

@@ -156,10 +156,10 @@ def test_invariances(sim):
     # Scaling space by c scales sigma^2 and sigma_b^2 by c^2 and leaves lambda alone.
     c = 3.0
     scaled = KramersMoyal(diffusion_floor=1e-12 * c**2).fit(Trajectory(traj.t, c * traj.x))
-    # (to the EM's stopping tolerance: its log-likelihood shifts by a constant under scaling)
-    np.testing.assert_allclose(scaled.global_.diffusion, c**2 * base.global_.diffusion, rtol=1e-4)
-    np.testing.assert_allclose(scaled.global_.jump_var, c**2 * base.global_.jump_var, rtol=1e-4)
-    np.testing.assert_allclose(scaled.global_.jump_rate, base.global_.jump_rate, rtol=1e-4)
+    # (to the EM's stopping tolerance, 1e-6 relative change of the parameters)
+    np.testing.assert_allclose(scaled.global_.diffusion, c**2 * base.global_.diffusion, rtol=1e-5)
+    np.testing.assert_allclose(scaled.global_.jump_var, c**2 * base.global_.jump_var, rtol=1e-5)
+    np.testing.assert_allclose(scaled.global_.jump_rate, base.global_.jump_rate, rtol=1e-5)
 
 
 def test_causal_estimates_use_only_the_past(sim):

@@ -1,0 +1,139 @@
+"""Jump detection against ground truth, the Q-ratio verdict, and the ECOD seam."""
+
+import numpy as np
+import pytest
+
+from psychic import JumpDetector, NotFittedError, PsychicError, Trajectory, q_ratio
+
+STEP_STD = 0.02 * np.sqrt(0.05)  # per-step diffusion standard deviation (sigma sqrt(dt))
+
+
+def pooled_prf(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
+    """Precision, recall and F1 from counts pooled over every record and axis."""
+    tp = int(np.sum(pred & truth))
+    fp = int(np.sum(pred & ~truth))
+    fn = int(np.sum(~pred & truth))
+    p = tp / max(tp + fp, 1)
+    r = tp / max(tp + fn, 1)
+    return p, r, 2 * p * r / max(p + r, 1e-12)
+
+
+def detect_pooled(sim, k, seeds, theta=2.5):
+    preds, truths, syncs, sync_truths = [], [], [], []
+    for seed in seeds:
+        s = sim("two-goal", seed, duration=30.0, jump_dist="fixed", jump_std=k * STEP_STD, theta=theta)
+        det = JumpDetector().fit(s.trajectory)
+        preds.append(det.jumps_)
+        truths.append(s.truth.jumps)
+        syncs.append(det.synchronous_)
+        sync_truths.append(s.truth.synchronous)
+    axis = pooled_prf(np.concatenate(preds), np.concatenate(truths))
+    sync = pooled_prf(np.concatenate(syncs), np.concatenate(sync_truths))
+    return axis, sync
+
+
+@pytest.mark.parametrize(("k", "min_f1"), [(5, 0.90), (8, 0.95)])
+def test_f1_on_two_goal_records_with_fast_reaching(sim, k, min_f1):
+    """Three axes, theta = 2.5/s (peak hand speed ~1 m/s), 20 x 30 s records, jumps of k step stds.
+
+    Measured: F1 0.925 at k = 5 and 0.964 at k = 8 (synchronous F1 0.98 / 0.99).
+    """
+    (p, r, f1), (sp, sr, sf1) = detect_pooled(sim, k, range(20))
+    assert f1 >= min_f1, (p, r, f1)
+    assert sf1 >= 0.95, (sp, sr, sf1)
+
+
+def test_fast_drift_is_not_mistaken_for_jumps(sim):
+    """No jumps, fast reaches (theta = 4/s, peak ~2 m/s): false alarms at the Gaussian tail rate."""
+    n_false, n_cells, n_naive = 0, 0, 0
+    for seed in range(10):
+        s = sim("two-goal", seed, duration=30.0, theta=4.0, jump_rate=0.0, sync_rate=0.0)
+        det = JumpDetector().fit(s.trajectory)
+        n_false += int(det.jumps_.sum())
+        n_cells += det.jumps_.size
+        # A plain z-score on raw increments flags the reach itself.
+        d = s.trajectory.increments
+        z = (d - d.mean(axis=0)) / d.std(axis=0)
+        n_naive += int(np.sum(np.abs(z) > 3.25))
+    # |z| > 3.25 for N(0, 1) is 1.2e-3 per cell; allow 2.5e-3.
+    assert n_false / n_cells < 2.5e-3, n_false
+    assert n_naive > 5 * max(n_false, 1), (n_naive, n_false)
+
+
+def test_q_ratio_classifies_jumpy_and_diffusive(sim):
+    jumpy = sim("tour", 21, duration=300.0, theta=1.0, jump_rate=0.8, jump_std=0.04)
+    diffusive = sim("tour", 22, duration=300.0, theta=1.0, jump_rate=0.0, sync_rate=0.0)
+    qj = q_ratio(jumpy.trajectory)
+    qd = q_ratio(diffusive.trajectory)
+    assert qj.verdict == ("jumpy",) * 3 and np.all(qj.slope < 0.4)
+    # Diffusive: slope 1, plus a little from the detrending's own noise (measured 1.2-1.3).
+    assert qd.verdict == ("diffusive",) * 3 and np.all((qd.slope > 0.9) & (qd.slope < 1.5))
+    # Flat Q sits near the jump variance when jumps dominate: Q ~ sigma_b^2 at small lags.
+    np.testing.assert_allclose(qj.q[0], 0.04**2, rtol=0.4)
+    # Diffusive Q grows like sigma^2 tau: times the detrending's 1 + k / 2m (1.5 at the longest
+    # lag) and a little drift leakage (measured 1.6-2.1 sigma^2 tau).
+    ratio = qd.q[-1] / qd.tau[-1] / 0.02**2
+    assert np.all((ratio > 1.2) & (ratio < 2.5)), ratio
+
+
+def test_constant_record_has_no_jumps():
+    t = np.arange(300) * 0.05
+    det = JumpDetector().fit(Trajectory(t, np.full((300, 3), 0.25)))
+    assert not det.jumps_.any() and not det.synchronous_.any()
+    assert np.all(np.isfinite(det.z_)) and np.all(det.scores_ == 0)
+
+
+def test_one_huge_jump_on_one_axis_is_found():
+    """ECOD's joint score is bounded; a 100-sigma jump on one of three axes must still be flagged."""
+    rng = np.random.default_rng(3)
+    n = 400
+    d = 0.02 * np.sqrt(0.05) * rng.standard_normal((n, 3))
+    d[200, 1] += 100 * 0.02 * np.sqrt(0.05)
+    x = np.concatenate([np.zeros((1, 3)), np.cumsum(d, axis=0)])
+    det = JumpDetector().fit(Trajectory(np.arange(n + 1) * 0.05, x))
+    assert det.jumps_[200, 1]
+    assert not det.synchronous_[200]
+    assert det.jumps_.sum() <= 3
+    # The ECOD scores are the window's own tail surprise: bounded by log(window size).
+    assert det.scores_.max() <= np.log(det.window) + 1.0
+
+
+def test_expected_rate_budget_caps_a_burst():
+    """30 outliers packed in one window (every 4th step), where the fitted rate expects a few."""
+    rng = np.random.default_rng(5)
+    n = 4000
+    d = STEP_STD * rng.standard_normal((n, 1))
+    d[1000:1120:4, 0] += 10 * STEP_STD * rng.choice([-1.0, 1.0], 30)
+    x = np.concatenate([np.zeros((1, 1)), np.cumsum(d, axis=0)])
+    det = JumpDetector(window=200).fit(Trajectory(np.arange(n + 1) * 0.05, x))
+    lam = det.km_.global_.jump_rate[0]
+    expected = lam * 10.0  # one 200-step window lasts 10 s
+    budget = int(np.ceil(expected + 3.0 * np.sqrt(expected) + 1.0))
+    in_window = int(det.jumps_[1000:1200, 0].sum())
+    assert budget <= in_window <= budget + 1 < 30  # +1: ECOD ties the two tails at equal rank
+    # Without the budget (budget_z huge) every outlier is found: the cap is the budget's doing.
+    loose = JumpDetector(window=200, budget_z=1e3).fit(Trajectory(np.arange(n + 1) * 0.05, x))
+    assert loose.jumps_[1000:1120:4, 0].sum() >= 29
+
+
+def test_irregular_sampling(sim):
+    s = sim("two-goal", 31, duration=60.0, jump_dist="fixed", jump_std=8 * STEP_STD, dropout=0.1, jitter=0.2)
+    det = JumpDetector().fit(s.trajectory)
+    p, r, f1 = pooled_prf(det.jumps_, s.truth.jumps)
+    assert f1 > 0.85, (p, r, f1)
+
+
+def test_bad_input_and_not_fitted():
+    traj = Trajectory(np.arange(30.0), np.zeros((30, 1)))
+    with pytest.raises(PsychicError, match="window: expected an integer >= 10"):
+        JumpDetector(window=3).fit(traj)
+    with pytest.raises(PsychicError, match="threshold: expected a finite positive number"):
+        JumpDetector(threshold=-1.0).fit(traj)
+    with pytest.raises(PsychicError, match="km: expected a KramersMoyal"):
+        JumpDetector(km="fast").fit(traj)
+    with pytest.raises(PsychicError, match="traj: needs at least 12 samples"):
+        JumpDetector().fit(Trajectory(np.arange(5.0), np.zeros((5, 1))))
+    with pytest.raises(NotFittedError):
+        _ = JumpDetector().jump_times_
+    with pytest.raises(PsychicError, match="lags: expected at least two distinct"):
+        q_ratio(traj, lags=[1, 1])
