@@ -63,6 +63,7 @@ def fit_jump_mixture(
     a: np.ndarray,
     init: tuple[float, float, float],
     *,
+    warm: bool = False,
     prior: tuple[float, float, float] | None = None,
     prior_weight: float = 0.0,
     min_jump_ratio: float = 4.0,
@@ -84,16 +85,21 @@ def fit_jump_mixture(
     against pure diffusion exceeds ``lrt_threshold`` (9.21: chi-square with 2 dof at 1 %).
     ``prior = (sigma2, lam, jump_var)`` with ``prior_weight`` seconds adds that much
     pseudo-data (MAP-EM), to shrink a short record toward a longer-record estimate.
+    ``warm=True`` starts from ``init`` (a previous fit on similar residuals) instead of the
+    robust start.
     """
     e2 = e**2
     n = e.shape[0]
     # A robust start: the moment estimate (``init``) is unreliable exactly where EM is needed
     # (few or non-Gaussian jumps), and a start with sigma2 at the floor never recovers.
     u = e / np.sqrt(a)
+    warm = warm and init[0] > floor and init[1] > 0 and init[2] > 0
     robust_s2 = (1.482602218505602 * float(np.median(np.abs(u - np.median(u))))) ** 2
     sigma2 = max(robust_s2, floor) if robust_s2 > 0 else max(float(init[0]), floor)
     big = e2 > 16.0 * sigma2 * a  # beyond 4 robust standard deviations
-    if big.sum() >= 1:
+    if warm:
+        sigma2, lam, jv = (float(v) for v in init)
+    elif big.sum() >= 1:
         lam = float(big.sum()) / float(dt.sum())
         jv = max(float(np.mean(e2[big] - sigma2 * a[big])), 16.0 * sigma2 * float(np.median(a)))
     else:

@@ -306,12 +306,14 @@ class KramersMoyal(Estimator):
         jumpy = zg > self.kurtosis_z
         init = [(float(difg[k]), float(lamg[k]), float(jvg[k])) for k in range(dim)]
 
-        def fit_axes(resid: np.ndarray, w2: np.ndarray) -> list:
+        def fit_axes(resid: np.ndarray, w2: np.ndarray, warm: bool = False) -> list:
             out = []
             for k in range(dim):
                 if jumpy[k]:
                     out.append(
-                        fit_jump_mixture(resid[:, k], dt, w2[:, k], init[k], floor=self.diffusion_floor)
+                        fit_jump_mixture(
+                            resid[:, k], dt, w2[:, k], init[k], warm=warm, floor=self.diffusion_floor
+                        )
                     )
                 else:
                     out.append(no_jump_fit(resid[:, k], w2[:, k], floor=self.diffusion_floor))
@@ -324,7 +326,7 @@ class KramersMoyal(Estimator):
             init = [(f.diffusion, f.jump_rate, f.jump_var) for f in fits]
             weights = np.column_stack([1.0 - f.jump_prob for f in fits])
             resid, sums = self._residual_sums(d, weights, dt, te)
-            fits = fit_axes(resid, sums.w2)
+            fits = fit_axes(resid, sums.w2, warm=True)
         difg = np.array([f.diffusion for f in fits])
         lamg = np.array([f.jump_rate for f in fits])
         jvg = np.array([f.jump_var for f in fits])

@@ -10,7 +10,10 @@ from psychic.cli import main
 def test_simulate_then_km(tmp_path, capsys):
     out = tmp_path / "traj.csv"
     truth = tmp_path / "truth.npz"
-    assert main(["simulate", "--scenario", "two-goal", "--seed", "3", "--out", str(out), "--truth", str(truth)]) == 0
+    assert (
+        main(["simulate", "--scenario", "two-goal", "--seed", "3", "--out", str(out), "--truth", str(truth)])
+        == 0
+    )
     assert "wrote" in capsys.readouterr().out
     traj = load_trajectory(out)
     assert traj.n_axes == 3 and traj.goals.shape == (3, 3)
