@@ -59,7 +59,14 @@ def as_time(name: str, value: Any, *, min_len: int = 2) -> np.ndarray:
     t = as_array(name, value, ndim=1)
     if t.shape[0] < min_len:
         raise InsufficientDataError(f"{name}: needs at least {min_len} samples, got {t.shape[0]}")
-    dt = np.diff(t)
+    with np.errstate(over="ignore", invalid="ignore"):
+        dt = np.diff(t)
+    if not np.all(np.isfinite(dt)):
+        i = int(np.argmax(~np.isfinite(dt)))
+        raise ValidationError(
+            f"{name}: the step from index {i} to {i + 1} ({t[i]!r} to {t[i + 1]!r}) overflows; "
+            "time stamps must be finite seconds with finite differences"
+        )
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0))
         kind = "duplicated" if dt[i] == 0 else "decreasing"

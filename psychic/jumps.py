@@ -168,7 +168,7 @@ class JumpDetector(Estimator):
 
     def fit(self, traj: Trajectory) -> JumpDetector:
         self._check_params()
-        traj = check_trajectory(traj, min_samples=12)
+        traj = check_trajectory(traj, min_samples=_MIN_SAMPLES)
         km = self.km if self.km is not None else KramersMoyal()
         km = km.clone().fit(traj)
         g = km.global_
@@ -226,8 +226,7 @@ class JumpDetector(Estimator):
         self.joint_scores_ = joint
         self.jumps_ = jumps
         self.synchronous_ = sync
-        max_lag = max(2, min(5, (traj.n_samples - 11) // 3))
-        self.q_ratio_ = q_ratio(traj, lags=tuple(range(1, max_lag + 1)))
+        self.q_ratio_ = q_ratio(traj, lags=tuple(range(1, _max_lag(traj.n_samples) + 1)))
         self.verdict_ = self.q_ratio_.verdict
         self.n_features_in_ = dim
         return self
@@ -240,6 +239,17 @@ class JumpDetector(Estimator):
         """End times (s) of the steps with a jump on any axis."""
         check_fitted(self, "jumps_")
         return self.km_.t_[np.any(self.jumps_, axis=1)]
+
+
+_MIN_SAMPLES = 13  # the shortest record whose Q-ratio has two lags
+
+
+def _max_lag(n_samples: int, cap: int = 5) -> int:
+    """Longest Q-ratio lag (<= cap) whose two-sided detrending fits in the record."""
+    k = cap
+    while k > 2 and 2 * max(k, 4) + k >= n_samples - 2:
+        k -= 1
+    return k
 
 
 def _blocks(n: int, width: int) -> list[tuple[int, int]]:

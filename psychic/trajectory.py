@@ -79,6 +79,13 @@ class Trajectory:
             axes = tuple(str(a) for a in self.axes)
             if len(axes) != d or len(set(axes)) != d:
                 raise ValidationError(f"axes: expected {d} distinct names, got {list(axes)}")
+            for a in axes:
+                # Names become CSV header fields and Parquet columns: keep them plain.
+                if not a or a != a.strip() or any(c in a for c in ',\n\r"') or a == "t":
+                    raise ValidationError(
+                        f"axes: {a!r} is not a usable axis name (non-empty, no commas, quotes or "
+                        "line breaks, no surrounding spaces, not 't')"
+                    )
         if not isinstance(self.name, str):
             raise ValidationError(f"name: expected a str, got {type(self.name).__name__}")
         if not isinstance(self.meta, Mapping):

@@ -131,7 +131,7 @@ def test_bad_input_and_not_fitted():
         JumpDetector(threshold=-1.0).fit(traj)
     with pytest.raises(PsychicError, match="km: expected a KramersMoyal"):
         JumpDetector(km="fast").fit(traj)
-    with pytest.raises(PsychicError, match="traj: needs at least 12 samples"):
+    with pytest.raises(PsychicError, match="traj: needs at least 13 samples"):
         JumpDetector().fit(Trajectory(np.arange(5.0), np.zeros((5, 1))))
     with pytest.raises(NotFittedError):
         _ = JumpDetector().jump_times_
