@@ -1,0 +1,208 @@
+"""The operator-model protocol shared by :class:`SindyOperator` and :class:`NLLOperator`.
+
+A model gives, per axis and vectorised over rows (``x``, ``g`` of shape (n, D)):
+``drift`` (m/s), ``diffusion`` (sigma², m²/s), ``jump_rate`` (1/s), ``jump_var`` (m²) and
+``jump_mean`` (m). From those four terms this base class builds everything else:
+
+- ``transition(x_s, g, tau, form)``: the per-axis Poisson–Gaussian mixture of the position after
+  ``tau`` seconds. ``form="paper"`` is eq 3: drift, diffusion and jumps held at their values at
+  ``x_s``. ``form="propagated"`` integrates the mean and variance along the drift (exponential
+  integrator on the local linearisation, exact for a linear drift) and attenuates each jump by
+  the flow from its (uniformly distributed) time to ``tau``: a mean-reverting operator does not
+  overshoot its goal at long horizons.
+- ``logpdf``, ``predict`` (MAP, the mixture's mode), ``sample``, and ``rollout`` (mean and
+  variance over a horizon, jumps included in the moments), the input of the MPC.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ._base import Estimator
+from ._validation import as_array, as_choice, as_int, as_positive, check_fitted, check_rng
+from .density import log_mixture, mixture_mode, sample_mixture
+from .exceptions import ValidationError
+
+__all__ = ["FORMS", "OperatorModel", "Rollout", "Transition"]
+
+FORMS = ("paper", "propagated")
+
+
+class Transition(NamedTuple):
+    """Per-axis mixture ``sum_k Pois(k; n_jumps) N(mean + k jump_mean, var + k jump_var)``."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    n_jumps: np.ndarray
+    jump_mean: np.ndarray
+    jump_var: np.ndarray
+
+
+class Rollout(NamedTuple):
+    """Forward rollout: ``t`` (N+1,) seconds, ``mean`` and ``var`` (N+1, D) of the hand position."""
+
+    t: np.ndarray
+    mean: np.ndarray
+    var: np.ndarray
+
+
+def _phi1(z: np.ndarray) -> np.ndarray:
+    """(exp(z) - 1) / z, accurate near 0."""
+    small = np.abs(z) < 1e-6
+    zs = np.where(small, 1.0, z)
+    return np.where(small, 1.0 + z / 2.0 + z**2 / 6.0, np.expm1(zs) / zs)
+
+
+class OperatorModel(Estimator):
+    """Base class: subclasses implement ``_terms(x, g)`` and set ``n_features_in_``."""
+
+    #: Variance floor (m²) for the zero-horizon limit and degenerate fits.
+    var_floor = 1e-14
+
+    # ---------------------------------------------------------------- the terms
+    def _terms(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:  # pragma: no cover
+        """(drift, diffusion, jump_rate, jump_var, jump_mean), each (n, D)."""
+        raise NotImplementedError
+
+    def _check_xg(self, x: Any, g: Any, xname: str = "x") -> tuple[np.ndarray, np.ndarray]:
+        check_fitted(self, "n_features_in_")
+        d = self.n_features_in_
+        x = as_array(xname, x, ndim=(1, 2))
+        g = as_array("g", g, ndim=(1, 2))
+        x = x.reshape(1, -1) if x.ndim == 1 else x
+        g = g.reshape(1, -1) if g.ndim == 1 else g
+        if x.shape[1] != d:
+            raise ValidationError(f"{xname}: expected {d} columns (one per axis), got shape {x.shape}")
+        if g.shape[1] != d:
+            raise ValidationError(f"g: expected {d} columns (one per axis), got shape {g.shape}")
+        if g.shape[0] == 1 and x.shape[0] > 1:
+            g = np.broadcast_to(g, x.shape)
+        if x.shape[0] == 1 and g.shape[0] > 1:
+            x = np.broadcast_to(x, g.shape)
+        if x.shape[0] != g.shape[0]:
+            raise ValidationError(f"g: expected {x.shape[0]} rows to match {xname}, got {g.shape[0]}")
+        return x, g
+
+    def drift(self, x: Any, g: Any) -> np.ndarray:
+        """Drift mu(x, g) in m/s, (n, D)."""
+        return self._terms(*self._check_xg(x, g))[0]
+
+    def diffusion(self, x: Any, g: Any) -> np.ndarray:
+        """Diffusion sigma²(x, g) in m²/s, (n, D)."""
+        return self._terms(*self._check_xg(x, g))[1]
+
+    def jump_rate(self, x: Any, g: Any) -> np.ndarray:
+        """Jump rate lambda(x, g) in 1/s, (n, D)."""
+        return self._terms(*self._check_xg(x, g))[2]
+
+    def jump_var(self, x: Any, g: Any) -> np.ndarray:
+        """Jump variance sigma_b²(x, g) in m², (n, D)."""
+        return self._terms(*self._check_xg(x, g))[3]
+
+    def jump_mean(self, x: Any, g: Any) -> np.ndarray:
+        """Jump mean mu_b(x, g) in m, (n, D)."""
+        return self._terms(*self._check_xg(x, g))[4]
+
+    def _drift_slope(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """d mu_k / d x_k per axis (axes are independent), by central differences."""
+        h = 1e-6 * (1.0 + np.abs(x))
+        out = np.empty_like(x)
+        for k in range(x.shape[1]):
+            xp, xm = x.copy(), x.copy()
+            xp[:, k] += h[:, k]
+            xm[:, k] -= h[:, k]
+            out[:, k] = (self._terms(xp, g)[0][:, k] - self._terms(xm, g)[0][:, k]) / (2 * h[:, k])
+        return out
+
+    # ------------------------------------------------------------ transitions
+    def transition(self, x_s: Any, g: Any, tau: Any, form: str = "paper", *, n_sub: int = 40) -> Transition:
+        """Per-axis transition mixture from ``x_s`` over ``tau`` seconds (scalar or (n,))."""
+        form = as_choice("form", form, FORMS)
+        x_s, g = self._check_xg(x_s, g, "x_s")
+        tau = as_array("tau", tau, ndim=(0, 1))
+        if np.any(tau <= 0):
+            raise ValidationError(f"tau: expected positive horizons in seconds, got min {float(tau.min())}")
+        tau = np.broadcast_to(tau.reshape(-1, 1) if tau.ndim == 1 else tau, (x_s.shape[0], 1)).astype(float)
+        mu, s2, lam, jv, jm = self._terms(x_s, g)
+        n_jumps = lam * tau
+        if form == "paper":
+            return Transition(x_s + mu * tau, np.maximum(s2 * tau, self.var_floor), n_jumps, jm, jv)
+        n_sub = as_int("n_sub", n_sub, minimum=1)
+        h = tau / n_sub
+        m = x_s.copy()
+        v = np.zeros_like(x_s)
+        # log flow from step j's start to the end; filled backwards after the forward pass
+        slopes, lengths = [], []
+        for _ in range(n_sub):
+            mu_j, s2_j = self._terms(m, g)[:2]
+            j = self._drift_slope(m, g)
+            jh = j * h
+            v = np.exp(2 * jh) * v + s2_j * h * _phi1(2 * jh)
+            m = m + mu_j * h * _phi1(jh)
+            slopes.append(j)
+            lengths.append(jh)
+        # Jumps arrive uniformly in [0, tau]: a jump in step j is carried by the flow of the
+        # remaining steps. a1 = mean flow, a2 = mean squared flow.
+        a1 = np.zeros_like(x_s)
+        a2 = np.zeros_like(x_s)
+        after = np.zeros_like(x_s)  # log flow from the end of step j to tau
+        for j in reversed(range(n_sub)):
+            jh = lengths[j]
+            a1 += np.exp(after) * _phi1(jh)
+            a2 += np.exp(2 * after) * _phi1(2 * jh)
+            after = after + jh
+        a1 /= n_sub
+        a2 /= n_sub
+        del slopes
+        jump_var = np.maximum((jv + jm**2) * a2 - jm**2 * a1**2, 0.0)
+        return Transition(m, np.maximum(v, self.var_floor), n_jumps, jm * a1, jump_var)
+
+    def logpdf_axes(self, x_t: Any, x_s: Any, g: Any, tau: Any, form: str = "paper") -> np.ndarray:
+        """Per-axis log density of ``x_t`` (n, D)."""
+        tr = self.transition(x_s, g, tau, form)
+        x_t = as_array("x_t", x_t, ndim=(1, 2))
+        x_t = x_t.reshape(1, -1) if x_t.ndim == 1 else x_t
+        if x_t.shape[1] != tr.mean.shape[1]:
+            raise ValidationError(f"x_t: expected {tr.mean.shape[1]} columns, got shape {x_t.shape}")
+        return log_mixture(x_t, *tr)
+
+    def logpdf(self, x_t: Any, x_s: Any, g: Any, tau: Any, form: str = "paper") -> np.ndarray:
+        """Log density (n,) of ``x_t`` after ``tau`` s from ``x_s`` toward ``g`` (eq 3; axes independent)."""
+        return self.logpdf_axes(x_t, x_s, g, tau, form).sum(axis=1)
+
+    def predict(self, x_s: Any, g: Any, tau: Any, form: str = "paper") -> np.ndarray:
+        """MAP prediction (n, D): the transition density's mode."""
+        return mixture_mode(*self.transition(x_s, g, tau, form))
+
+    def sample(self, x_s: Any, g: Any, tau: Any, *, rng: Any = None, form: str = "paper") -> np.ndarray:
+        """One draw (n, D) from the transition density."""
+        return sample_mixture(check_rng(rng), *self.transition(x_s, g, tau, form))
+
+    def rollout(self, x0: Any, g: Any, n_steps: int, dt: float) -> Rollout:
+        """Mean and variance of the hand position over ``n_steps`` steps of ``dt`` seconds.
+
+        ``g`` is one goal (D,) or a goal per step (n_steps, D). The moments include the jumps:
+        ``dm = (mu + lambda mu_b) dt``, ``dv = (2 mu' v + sigma² + lambda (sigma_b² + mu_b²)) dt``,
+        integrated exactly for a locally linear drift.
+        """
+        check_fitted(self, "n_features_in_")
+        d = self.n_features_in_
+        n_steps = as_int("n_steps", n_steps, minimum=1)
+        dt = as_positive("dt", dt)
+        x0 = as_array("x0", x0, shape=(d,))
+        g = as_array("g", g, ndim=(1, 2))
+        goals = np.broadcast_to(g, (n_steps, d)) if g.ndim == 1 else g
+        if goals.shape != (n_steps, d):
+            raise ValidationError(f"g: expected shape ({d},) or ({n_steps}, {d}), got {g.shape}")
+        mean = np.empty((n_steps + 1, d))
+        var = np.empty((n_steps + 1, d))
+        mean[0], var[0] = x0, 0.0
+        for i in range(n_steps):
+            m, gi = mean[i : i + 1], goals[i : i + 1]
+            mu, s2, lam, jv, jm = self._terms(m, gi)
+            jh = self._drift_slope(m, gi) * dt
+            mean[i + 1] = (m + (mu + lam * jm) * dt * _phi1(jh))[0]
+            var[i + 1] = (np.exp(2 * jh) * var[i : i + 1] + (s2 + lam * (jv + jm**2)) * dt * _phi1(2 * jh))[0]
+        return Rollout(np.arange(n_steps + 1) * dt, mean, var)
