@@ -261,11 +261,11 @@ def simulate_operator(
         relax = 1.0 - np.exp(-h / onset) if onset > 0 else 1.0
         xi = x[i].copy()
         for s in range(substeps):
+            lead += (target - lead) * relax
+            gain += (lead - gain) * relax
             mu = gain * theta_ * (g - xi)
             drift[i] += mu / substeps
             xi = xi + mu * h + sigma_ * np.sqrt(h) * noise[i, s] + axis_j[i, s] + sync_j[i, s]
-            lead += (target - lead) * relax
-            gain += (lead - gain) * relax
         x[i + 1] = xi
         jump_sizes[i] = (axis_j[i] + sync_j[i]).sum(axis=0)
         sync_mask[i] = bool(sync_count[i].any())

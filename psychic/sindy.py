@@ -1,0 +1,414 @@
+"""SINDy fits of the jump-drift-diffusion terms, the goal as control input (paper §III).
+
+Per axis ``a`` (axes are independent, DESIGN §3) the pointwise drift samples ``d_a / dt`` are
+regressed by pysindy's SSR on a polynomial library of ``(x_a, g_a)``, the goal entering as the
+control input ``u``: ``SINDy(...).fit(x_a, t, x_dot=d_a/dt, u=g_a)``. This is a conditional-moment
+estimator of ``M1(x, g)``. The goal-aware residuals ``r = d - mu(x, g) dt`` are then exact
+drift-free increments (their start state does not depend on their own noise), so the
+remaining terms are read off them:
+
+- ``jump_method="mixture"`` (default): sigma², lambda and sigma_b² per axis by maximum likelihood
+  of the residuals' Poisson–Gaussian law (the EM of :mod:`psychic.kramers_moyal`), constants in
+  x and g.
+- ``jump_method="moments"``: SINDy fits of the residuals' cumulant rates ``K2 = M2``,
+  ``K4 = M4 - 3 M2² dt`` and ``K6`` (each with its own library, ``moment_library``), and eq 8–9
+  applied pointwise with guards: ``sigma_b² = K6 / (5 K4)``, ``lambda = K4 / (3 sigma_b⁴)``,
+  ``sigma² = K2 - lambda sigma_b²``.
+
+The fitted terms are evaluated from the library's ``powers_`` and the coefficients, never by
+parsing strings, in numpy and in CasADi (:meth:`SindyOperator.to_casadi`).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._mixture import fit_jump_mixture, no_jump_fit
+from ._persist import read_model, require, write_model
+from ._validation import as_array, as_choice, as_int, check_fitted
+from .exceptions import InsufficientDataError, ModelFileError, ValidationError
+from .kramers_moyal import check_trajectory
+from .operator import OperatorModel
+from .trajectory import Trajectory
+
+__all__ = ["PolynomialTerms", "SindyOperator"]
+
+
+class PolynomialTerms:
+    """A fitted polynomial in ``(x, g)`` of one axis: ``sum_j coef_j x**p_j g**q_j``.
+
+    ``powers`` (J, 2) integer exponents of ``(x, g)`` (pysindy's ``feature_library.powers_``),
+    ``coef`` (J,).
+    """
+
+    __slots__ = ("coef", "names", "powers")
+
+    def __init__(self, powers: Any, coef: Any, names: tuple[str, str] = ("x", "g")) -> None:
+        self.powers = np.asarray(powers, dtype=int).reshape(-1, 2)
+        self.coef = np.asarray(coef, dtype=float).reshape(-1)
+        if self.coef.shape[0] != self.powers.shape[0] or np.any(self.powers < 0):
+            raise ValidationError(
+                f"powers, coef: {self.powers.shape[0]} terms but {self.coef.shape[0]} coefficients"
+            )
+        self.names = names
+
+    def __call__(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.broadcast(x, g).shape)
+        for (p, q), c in zip(self.powers, self.coef, strict=True):
+            if c != 0.0:
+                out = out + c * x**p * g**q
+        return out
+
+    def derivative_x(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.broadcast(x, g).shape)
+        for (p, q), c in zip(self.powers, self.coef, strict=True):
+            if c != 0.0 and p > 0:
+                out = out + c * p * x ** (p - 1) * g**q
+        return out
+
+    def casadi(self, x: Any, g: Any) -> Any:
+        out = 0
+        for (p, q), c in zip(self.powers, self.coef, strict=True):
+            if c != 0.0:
+                out = out + float(c) * x ** int(p) * g ** int(q)
+        return out
+
+    def term_names(self) -> list[str]:
+        out = []
+        for p, q in self.powers:
+            parts = [f"{n}^{e}" if e > 1 else n for n, e in zip(self.names, (p, q), strict=True) if e > 0]
+            out.append(" ".join(parts) if parts else "1")
+        return out
+
+    def active(self) -> list[str]:
+        return [n for n, c in zip(self.term_names(), self.coef, strict=True) if c != 0.0]
+
+    def format(self, precision: int = 4) -> str:
+        items = [
+            f"{c:+.{precision}g}" + ("" if n == "1" else f" {n}")
+            for n, c in zip(self.term_names(), self.coef, strict=True)
+            if c != 0.0
+        ]
+        text = " ".join(items) if items else "0"
+        return text[1:] if text.startswith("+") else text
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"powers": self.powers.tolist(), "coef": self.coef.tolist(), "names": list(self.names)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str) -> PolynomialTerms:
+        try:
+            return cls(
+                require(d, "powers", source), require(d, "coef", source), tuple(d.get("names", ("x", "g")))
+            )
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ModelFileError):
+                raise
+            raise ModelFileError(f"{source}: malformed polynomial terms ({exc})") from None
+
+
+def _fit_sindy(
+    x: np.ndarray,
+    t: np.ndarray,
+    target: np.ndarray,
+    u: np.ndarray,
+    degree: int,
+    optimizer_kw: dict[str, Any],
+    names: tuple[str, str],
+) -> PolynomialTerms:
+    """The one seam to pysindy: SSR on a polynomial library of (x, u), goal as control input."""
+    import pysindy as ps
+
+    library = ps.PolynomialLibrary(degree=degree, include_bias=True)
+    model = ps.SINDy(optimizer=ps.SSR(**optimizer_kw), feature_library=library)
+    with warnings.catch_warnings():
+        # Discrete goal values make powers of g collinear with the bias; SSR removes them.
+        warnings.simplefilter("ignore")
+        model.fit(
+            x.reshape(-1, 1), t=t, x_dot=target.reshape(-1, 1), u=u.reshape(-1, 1), feature_names=list(names)
+        )
+    powers = np.asarray(model.feature_library.powers_)
+    coef = np.asarray(model.coefficients())[0]
+    if powers.shape[0] != coef.shape[0]:  # pragma: no cover - a pysindy change
+        raise RuntimeError("pysindy returned coefficients that do not match its library's powers_")
+    return PolynomialTerms(powers, coef, names)
+
+
+class SindyOperator(OperatorModel):
+    """SINDy operator model: drift (and optionally the jump terms) as sparse polynomials in x, g.
+
+    Parameters
+    ----------
+    degree : int
+        Degree of the drift library in ``(x_a, g_a)`` per axis (default 2: 1, x, g, x², x g, g²).
+    jump_method : {"mixture", "moments"}
+        How diffusion, jump rate and jump variance are fitted (module docstring).
+    moment_degree : int
+        Library degree for the cumulant fits with ``jump_method="moments"`` (0: constants).
+    ssr : dict, optional
+        Arguments of pysindy's SSR optimizer, updating the default ``{"alpha": 1e-6,
+        "criteria": "coefficient_value", "normalize_columns": True}``. SSR removes the smallest
+        (column-normalised) coefficient at a time and picks the sparsity at the error-history
+        elbow; without normalisation a small-range axis (z on a table) trades ``z`` for
+        collinear ``z²`` terms.
+    min_samples : int
+        Shortest trajectory accepted.
+
+    Attributes
+    ----------
+    drift_ : list of PolynomialTerms, one per axis (m/s).
+    diffusion_terms_, jump_rate_terms_, jump_var_terms_ : per-axis PolynomialTerms of sigma²,
+        lambda and sigma_b² (constants with ``"mixture"``); with ``"moments"``, the fitted
+        cumulant-rate polynomials ``k2_terms_``, ``k4_terms_``, ``k6_terms_`` instead.
+    axes_ : tuple of axis names.
+    """
+
+    def __init__(
+        self,
+        degree: int = 2,
+        *,
+        jump_method: str = "mixture",
+        moment_degree: int = 0,
+        ssr: dict[str, Any] | None = None,
+        min_samples: int = 20,
+    ) -> None:
+        self.degree = degree
+        self.jump_method = jump_method
+        self.moment_degree = moment_degree
+        self.ssr = ssr
+        self.min_samples = min_samples
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, traj: Trajectory, goal: Any) -> SindyOperator:
+        """Fit to ``traj`` conditioned on the goal track ``goal`` (T, D) in metres."""
+        degree = as_int("degree", self.degree, minimum=1)
+        as_choice("jump_method", self.jump_method, ("mixture", "moments"))
+        moment_degree = as_int("moment_degree", self.moment_degree, minimum=0)
+        traj = check_trajectory(traj, min_samples=as_int("min_samples", self.min_samples, minimum=5))
+        goal = as_array("goal", goal, ndim=(1, 2))
+        if goal.ndim == 1:
+            goal = np.broadcast_to(goal, traj.x.shape)
+        if goal.shape != traj.x.shape:
+            raise ValidationError(
+                f"goal: expected shape {traj.x.shape} (one goal per sample), got {goal.shape}"
+            )
+        ssr = {"alpha": 1e-6, "criteria": "coefficient_value", "normalize_columns": True}
+        if self.ssr is not None:
+            if not isinstance(self.ssr, dict):
+                raise ValidationError(f"ssr: expected a dict of SSR arguments, got {type(self.ssr).__name__}")
+            ssr.update(self.ssr)
+        x, g, d, dt, t = traj.x[:-1], goal[:-1], traj.increments, traj.dt, traj.t[:-1]
+        dim = traj.n_axes
+        drift, resid = [], np.empty_like(d)
+        for k, ax in enumerate(traj.axes):
+            names = (ax, f"g_{ax}")
+            if np.ptp(x[:, k]) == 0 and np.ptp(g[:, k]) == 0:
+                raise InsufficientDataError(
+                    f"traj: axis {ax!r} and its goal never change; the drift is not identifiable"
+                )
+            terms = _fit_sindy(x[:, k], t, d[:, k] / dt, g[:, k], degree, ssr, names)
+            drift.append(terms)
+            resid[:, k] = d[:, k] - terms(x[:, k], g[:, k]) * dt
+        self.drift_ = drift
+        self.axes_ = traj.axes
+        const = np.zeros((1, 2), dtype=int)
+        if self.jump_method == "mixture":
+            dif, lam, jv = [], [], []
+            for k, ax in enumerate(traj.axes):
+                names = (ax, f"g_{ax}")
+                e = resid[:, k]
+                if np.all(e == 0):
+                    fit = no_jump_fit(e, dt)
+                else:
+                    fit = fit_jump_mixture(e, dt, dt, (float(np.mean(e**2 / dt)), 0.0, 0.0))
+                dif.append(PolynomialTerms(const, [max(fit.diffusion, self.var_floor)], names))
+                lam.append(PolynomialTerms(const, [fit.jump_rate], names))
+                jv.append(PolynomialTerms(const, [fit.jump_var], names))
+            self.diffusion_terms_, self.jump_rate_terms_, self.jump_var_terms_ = dif, lam, jv
+            self.k2_terms_ = self.k4_terms_ = self.k6_terms_ = None
+        else:
+            k2s, k4s, k6s = [], [], []
+            for k, ax in enumerate(traj.axes):
+                names = (ax, f"g_{ax}")
+                e = resid[:, k]
+                fit_deg = max(moment_degree, 0)
+                k2 = self._fit_moment(x[:, k], t, e**2 / dt, g[:, k], fit_deg, ssr, names)
+                m2 = np.maximum(k2(x[:, k], g[:, k]), 0.0)
+                k4 = self._fit_moment(x[:, k], t, e**4 / dt - 3.0 * m2**2 * dt, g[:, k], fit_deg, ssr, names)
+                c4 = k4(x[:, k], g[:, k])
+                y6 = e**6 / dt - 15.0 * c4 * m2 * dt - 15.0 * m2**3 * dt**2
+                k6 = self._fit_moment(x[:, k], t, y6, g[:, k], fit_deg, ssr, names)
+                k2s.append(k2)
+                k4s.append(k4)
+                k6s.append(k6)
+            self.k2_terms_, self.k4_terms_, self.k6_terms_ = k2s, k4s, k6s
+            self.diffusion_terms_ = self.jump_rate_terms_ = self.jump_var_terms_ = None
+        self.n_features_in_ = dim
+        return self
+
+    @staticmethod
+    def _fit_moment(x, t, y, u, degree, ssr, names) -> PolynomialTerms:
+        if degree == 0:
+            return PolynomialTerms(np.zeros((1, 2), dtype=int), [float(np.mean(y))], names)
+        return _fit_sindy(x, t, y, u, degree, ssr, names)
+
+    # ------------------------------------------------------------ the terms
+    def _moment_terms(self, x: np.ndarray, g: np.ndarray, k: int) -> tuple[np.ndarray, ...]:
+        """Eq 8–9 pointwise from the cumulant-rate fits, every division guarded."""
+        k2 = np.maximum(self.k2_terms_[k](x, g), self.var_floor)
+        k4 = self.k4_terms_[k](x, g)
+        k6 = self.k6_terms_[k](x, g)
+        ok = (k4 > 0) & (k6 > 0)
+        jv = np.where(ok, k6 / (5.0 * np.where(ok, k4, 1.0)), 0.0)
+        lam = np.where(jv > 0, k4 / (3.0 * np.where(jv > 0, jv, 1.0) ** 2), 0.0)
+        s2 = np.maximum(k2 - lam * jv, self.var_floor)
+        return s2, lam, jv
+
+    def _terms(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
+        check_fitted(self, "drift_")
+        mu = np.column_stack([self.drift_[k](x[:, k], g[:, k]) for k in range(x.shape[1])])
+        if self.jump_method == "mixture" and self.diffusion_terms_ is not None:
+            s2 = np.column_stack([self.diffusion_terms_[k](x[:, k], g[:, k]) for k in range(x.shape[1])])
+            lam = np.column_stack([self.jump_rate_terms_[k](x[:, k], g[:, k]) for k in range(x.shape[1])])
+            jv = np.column_stack([self.jump_var_terms_[k](x[:, k], g[:, k]) for k in range(x.shape[1])])
+        else:
+            parts = [self._moment_terms(x[:, k], g[:, k], k) for k in range(x.shape[1])]
+            s2, lam, jv = (np.column_stack([p[i] for p in parts]) for i in range(3))
+        s2 = np.broadcast_to(s2, mu.shape)
+        lam = np.broadcast_to(lam, mu.shape)
+        jv = np.broadcast_to(jv, mu.shape)
+        return mu, s2, lam, jv, np.zeros_like(mu)
+
+    def _drift_slope(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        return np.column_stack([self.drift_[k].derivative_x(x[:, k], g[:, k]) for k in range(x.shape[1])])
+
+    def equations(self) -> list[str]:
+        """Readable fitted equations, one line per axis and term."""
+        check_fitted(self, "drift_")
+        lines = []
+        for k, ax in enumerate(self.axes_):
+            lines.append(f"drift     d{ax}/dt = {self.drift_[k].format()}  [m/s]")
+            if self.diffusion_terms_ is not None:
+                lines.append(f"diffusion sigma^2_{ax} = {self.diffusion_terms_[k].format()}  [m^2/s]")
+                lines.append(f"jump rate lambda_{ax} = {self.jump_rate_terms_[k].format()}  [1/s]")
+                lines.append(f"jump var  sigma_b^2_{ax} = {self.jump_var_terms_[k].format()}  [m^2]")
+            else:
+                lines.append(f"cumulant  K2_{ax} = {self.k2_terms_[k].format()}  [m^2/s]")
+                lines.append(f"cumulant  K4_{ax} = {self.k4_terms_[k].format()}  [m^4/s]")
+                lines.append(f"cumulant  K6_{ax} = {self.k6_terms_[k].format()}  [m^6/s]")
+        return lines
+
+    # --------------------------------------------------------------- CasADi
+    def to_casadi(self) -> Any:
+        """``casadi.Function("operator", [x, g], [drift, diffusion, jump_rate, jump_var])``.
+
+        Built from each term's powers and coefficients; x, g and every output have size D.
+        """
+        check_fitted(self, "drift_")
+        import casadi as ca
+
+        d = self.n_features_in_
+        x = ca.SX.sym("x", d)
+        g = ca.SX.sym("g", d)
+        mu, s2, lam, jv = [], [], [], []
+        for k in range(d):
+            mu.append(self.drift_[k].casadi(x[k], g[k]) + 0 * x[k])
+            if self.diffusion_terms_ is not None:
+                s2.append(self.diffusion_terms_[k].casadi(x[k], g[k]) + 0 * x[k])
+                lam.append(self.jump_rate_terms_[k].casadi(x[k], g[k]) + 0 * x[k])
+                jv.append(self.jump_var_terms_[k].casadi(x[k], g[k]) + 0 * x[k])
+            else:
+                k2 = ca.fmax(self.k2_terms_[k].casadi(x[k], g[k]) + 0 * x[k], self.var_floor)
+                k4 = self.k4_terms_[k].casadi(x[k], g[k]) + 0 * x[k]
+                k6 = self.k6_terms_[k].casadi(x[k], g[k]) + 0 * x[k]
+                ok = ca.logic_and(k4 > 0, k6 > 0)
+                v = ca.if_else(ok, k6 / (5.0 * ca.if_else(ok, k4, 1.0)), 0.0)
+                rate = ca.if_else(v > 0, k4 / (3.0 * ca.if_else(v > 0, v, 1.0) ** 2), 0.0)
+                s2.append(ca.fmax(k2 - rate * v, self.var_floor))
+                lam.append(rate)
+                jv.append(v)
+        return ca.Function(
+            "operator",
+            [x, g],
+            [ca.vertcat(*mu), ca.vertcat(*s2), ca.vertcat(*lam), ca.vertcat(*jv)],
+            ["x", "g"],
+            ["drift", "diffusion", "jump_rate", "jump_var"],
+        )
+
+    def save_casadi(self, path: str | os.PathLike[str], *, c_code: bool = False) -> Path:
+        """Save :meth:`to_casadi` as a ``.casadi`` file (and, with ``c_code``, ``<stem>.c``)."""
+        f = self.to_casadi()
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        f.save(str(p))
+        if c_code:
+            import casadi as ca
+
+            gen = ca.CodeGenerator(p.stem + ".c")
+            gen.add(f)
+            gen.generate(str(p.parent) + os.sep)
+        return p
+
+    # ---------------------------------------------------------- persistence
+    def _model_dict(self) -> dict[str, Any]:
+        check_fitted(self, "drift_")
+
+        def dump(terms: list[PolynomialTerms] | None) -> list[dict[str, Any]] | None:
+            return None if terms is None else [t.to_dict() for t in terms]
+
+        return {
+            "params": {
+                "degree": self.degree,
+                "jump_method": self.jump_method,
+                "moment_degree": self.moment_degree,
+                "ssr": self.ssr,
+                "min_samples": self.min_samples,
+            },
+            "library": {"type": "polynomial", "variables": ["x", "g"], "degree": self.degree},
+            "axes": list(self.axes_),
+            "drift": dump(self.drift_),
+            "diffusion": dump(self.diffusion_terms_),
+            "jump_rate": dump(self.jump_rate_terms_),
+            "jump_var": dump(self.jump_var_terms_),
+            "k2": dump(self.k2_terms_),
+            "k4": dump(self.k4_terms_),
+            "k6": dump(self.k6_terms_),
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the fitted model as schema-versioned JSON."""
+        return write_model(path, "sindy", self._model_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> SindyOperator:
+        _, model = read_model(path, ("sindy",))
+        src = Path(path).name
+        params = require(model, "params", src)
+        try:
+            obj = cls(**params)
+        except TypeError as exc:
+            raise ModelFileError(f"{src}: unknown model parameters ({exc})") from None
+
+        def load_terms(key: str) -> list[PolynomialTerms] | None:
+            raw = require(model, key, src)
+            if raw is None:
+                return None
+            if not isinstance(raw, list):
+                raise ModelFileError(f"{src}: {key!r} must be a list of per-axis terms")
+            return [PolynomialTerms.from_dict(r, f"{src} {key}") for r in raw]
+
+        obj.axes_ = tuple(require(model, "axes", src))
+        obj.drift_ = load_terms("drift")
+        obj.diffusion_terms_ = load_terms("diffusion")
+        obj.jump_rate_terms_ = load_terms("jump_rate")
+        obj.jump_var_terms_ = load_terms("jump_var")
+        obj.k2_terms_, obj.k4_terms_, obj.k6_terms_ = load_terms("k2"), load_terms("k4"), load_terms("k6")
+        if not obj.drift_ or len(obj.drift_) != len(obj.axes_):
+            raise ModelFileError(f"{src}: {len(obj.drift_ or [])} drift terms for {len(obj.axes_)} axes")
+        obj.n_features_in_ = len(obj.axes_)
+        return obj
