@@ -136,6 +136,48 @@ def _cmd_km(args: argparse.Namespace) -> int:
     return 0
 
 
+def nearest_goal_track(traj) -> np.ndarray:
+    """The known goal nearest to the hand at every sample (T, D): the NN goal input."""
+    if traj.goals is None:
+        raise PsychicError("goals: this needs known goals (a .goals.json sidecar or --goals)")
+    d2 = ((traj.x[:, None, :] - traj.goals[None]) ** 2).sum(axis=2)
+    return traj.goals[np.argmin(d2, axis=1)]
+
+
+def _goal_track(traj, args: argparse.Namespace) -> tuple[np.ndarray, str]:
+    if getattr(args, "truth", None):
+        with np.load(args.truth, allow_pickle=False) as z:
+            goal = np.asarray(z["goal"], dtype=float)
+        if goal.shape != traj.x.shape:
+            raise PsychicError(f"--truth: goal track has shape {goal.shape}, trajectory {traj.x.shape}")
+        return goal, "intended goal from the ground truth"
+    return nearest_goal_track(traj), "nearest known goal to the hand"
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from .trajectory import load_trajectory
+
+    traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
+    if args.method == "sindy":
+        from .sindy import SindyOperator
+
+        goal, source = _goal_track(traj, args)
+        model = SindyOperator(degree=args.degree).fit(traj, goal)
+        print(f"SINDy operator model of {traj.name or args.path} (goal input: {source})")
+    else:
+        from .nll import NLLOperator
+
+        if traj.goals is None:
+            raise PsychicError("goals: the NLL baseline needs known goals (a .goals.json sidecar or --goals)")
+        model = NLLOperator().fit(traj, traj.goals)
+        print(f"NLL operator model of {traj.name or args.path} ({traj.goals.shape[0]} known goals, EM)")
+    for line in model.equations():
+        print("  " + line)
+    out = model.save(args.out)
+    print(f"wrote {out}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .jumps import JumpDetector
     from .kramers_moyal import KramersMoyal
@@ -204,6 +246,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("mixture", "moments"), default="mixture")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.set_defaults(func=_cmd_km)
+
+    p = sub.add_parser("fit", help="fit an operator model (SINDy or the NLL baseline) and save it as JSON")
+    p.add_argument("path", help="trajectory file (.csv with header t,x,y,z; .parquet; .npz)")
+    p.add_argument("--method", choices=("sindy", "nll"), default="sindy")
+    p.add_argument("--out", required=True, help="output model file (.json)")
+    p.add_argument("--goals", default=None, help="known goals as JSON or a JSON file (else the sidecar)")
+    p.add_argument(
+        "--truth", default=None, help="ground-truth .npz from 'psychic simulate --truth' (goal track)"
+    )
+    p.add_argument("--degree", type=int, default=2, help="SINDy drift library degree in (x, g)")
+    p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("demo", help="the main job on the default simulated operator")
     p.add_argument("--seed", type=int, default=7)
