@@ -18,6 +18,10 @@ from .exceptions import (
 )
 from .jumps import JumpDetector, QRatio, q_ratio
 from .kramers_moyal import KMSummary, KramersMoyal, jump_parameters
+from .linear import LinearOperator
+from .operator import OperatorModel, Rollout, Transition, load_model
+from .reachability import Coverage, ReachSet, coverage, reachability, reachability_naive
+from .sindy import SindyOperator
 from .synthetic import SCENARIOS, GroundTruth, Simulated, default_goals, simulate_operator
 from .trajectory import Trajectory, load_trajectory, save_trajectory
 
@@ -28,24 +32,35 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
 
 __all__ = [
     "SCENARIOS",
+    "Coverage",
     "GroundTruth",
     "InsufficientDataError",
     "JumpDetector",
     "KMSummary",
     "KramersMoyal",
+    "LinearOperator",
     "ModelFileError",
     "NotFittedError",
+    "OperatorModel",
     "PsychicError",
     "QRatio",
+    "ReachSet",
+    "Rollout",
     "Simulated",
+    "SindyOperator",
     "SolverError",
     "Trajectory",
+    "Transition",
     "ValidationError",
     "__version__",
+    "coverage",
     "default_goals",
     "jump_parameters",
+    "load_model",
     "load_trajectory",
     "q_ratio",
+    "reachability",
+    "reachability_naive",
     "save_trajectory",
     "simulate_operator",
 ]

@@ -178,6 +178,59 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reach(args: argparse.Namespace) -> int:
+    from .operator import load_model
+    from .reachability import reachability
+    from .trajectory import load_trajectory
+
+    model = load_model(args.model)
+    traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
+    if traj.goals is None:
+        raise PsychicError("goals: reachability needs known goals (a .goals.json sidecar or --goals)")
+    try:
+        horizons = [float(h) for h in args.horizons.split(",") if h.strip()]
+    except ValueError:
+        raise PsychicError(
+            f"--horizons: expected comma-separated seconds like 0.5,1,2; got {args.horizons!r}"
+        ) from None
+    at = traj.t[0] if args.at is None else float(args.at)
+    if not traj.t[0] <= at <= traj.t[-1]:
+        raise PsychicError(f"--at: {at} s is outside the record ({traj.t[0]:.3f} to {traj.t[-1]:.3f} s)")
+    i = int(np.argmin(np.abs(traj.t - at)))
+    x_s = traj.x[i]
+    lo = np.minimum(traj.goals.min(axis=0), x_s) - args.margin
+    hi = np.maximum(traj.goals.max(axis=0), x_s) + args.margin
+    grid = [np.linspace(lo[k], hi[k], args.points) for k in range(traj.n_axes)]
+    reach = reachability(model, x_s, traj.goals, horizons, grid, form=args.form)
+    print(
+        f"Reachability from t = {traj.t[i]:.3f} s, x_s = {np.round(x_s, 4).tolist()} m "
+        f"({args.form} form, {args.points} points per axis, {traj.goals.shape[0]} goals, eq 14)"
+    )
+    cell = float(np.prod([np.ptp(g) / (len(g) - 1) for g in grid]))
+    for h in horizons:
+        mask = reach.credible(args.level, horizon=h)
+        field = reach.logp_per_horizon[horizons.index(h)]
+        best = np.unravel_index(int(np.argmax(field)), field.shape)
+        mode = [float(grid[k][best[k]]) for k in range(traj.n_axes)]
+        inside = [bool(reach.contains(g, args.level, horizon=h)) for g in traj.goals]
+        print(
+            f"  t + {h:g} s: most likely {np.round(mode, 3).tolist()} m; {args.level:.0%} region "
+            f"{mask.sum() * cell * 1e6:.1f} cm^{traj.n_axes}; goals inside: "
+            + ", ".join(f"{k}:{'yes' if v else 'no'}" for k, v in enumerate(inside))
+        )
+    if args.plot:
+        from .plots import fig_reach_slices
+
+        if traj.n_axes == 3:
+            out = fig_reach_slices(reach, args.plot, axis=2, value=float(x_s[2]), x_s=x_s, goals=traj.goals)
+        else:
+            from .plots import fig_reach_horizons
+
+            out = fig_reach_horizons(model, x_s, traj.goals, args.plot, form=args.form)
+        print(f"wrote {out}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .jumps import JumpDetector
     from .kramers_moyal import KramersMoyal
@@ -257,6 +310,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--degree", type=int, default=2, help="SINDy drift library degree in (x, g)")
     p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("reach", help="probabilistic reachability sets (eq 14) from a saved model")
+    p.add_argument("model", help="model file written by 'psychic fit'")
+    p.add_argument("path", help="trajectory file with known goals")
+    p.add_argument(
+        "--at", type=float, default=None, help="time (s) of the start position (default: first sample)"
+    )
+    p.add_argument("--horizons", default="0.5,1,2", help="comma-separated horizons in seconds")
+    p.add_argument("--form", choices=("paper", "propagated"), default="propagated")
+    p.add_argument("--points", type=int, default=48, help="grid points per axis")
+    p.add_argument("--margin", type=float, default=0.15, help="grid margin around goals and start (m)")
+    p.add_argument("--level", type=float, default=0.9, help="credible level")
+    p.add_argument("--goals", default=None, help="known goals as JSON or a JSON file (else the sidecar)")
+    p.add_argument("--plot", default=None, help="write a Fig-8 style figure (.png)")
+    p.set_defaults(func=_cmd_reach)
 
     p = sub.add_parser("demo", help="the main job on the default simulated operator")
     p.add_argument("--seed", type=int, default=7)

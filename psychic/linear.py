@@ -24,6 +24,8 @@ _PARAMS = ("theta", "sigma2", "lam", "sigma_b2", "mu_b")
 
 
 class LinearOperator(OperatorModel):
+    linear_drift = True
+
     """``dX = theta (g - X) dt + sigma dW + beta dP`` per axis, ``beta ~ N(jump_mean, jump_var)``.
 
     Parameters

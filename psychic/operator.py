@@ -25,7 +25,7 @@ from ._validation import as_array, as_choice, as_int, as_positive, check_fitted,
 from .density import log_mixture, mixture_mode, sample_mixture
 from .exceptions import ValidationError
 
-__all__ = ["FORMS", "OperatorModel", "Rollout", "Transition"]
+__all__ = ["FORMS", "OperatorModel", "Rollout", "Transition", "load_model"]
 
 FORMS = ("paper", "propagated")
 
@@ -60,6 +60,8 @@ class OperatorModel(Estimator):
 
     #: Variance floor (m²) for the zero-horizon limit and degenerate fits.
     var_floor = 1e-14
+    #: True when the drift is linear in x: one exponential-integrator step is then exact.
+    linear_drift = False
 
     # ---------------------------------------------------------------- the terms
     def _terms(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:  # pragma: no cover
@@ -129,7 +131,7 @@ class OperatorModel(Estimator):
         n_jumps = lam * tau
         if form == "paper":
             return Transition(x_s + mu * tau, np.maximum(s2 * tau, self.var_floor), n_jumps, jm, jv)
-        n_sub = as_int("n_sub", n_sub, minimum=1)
+        n_sub = 1 if self.linear_drift else as_int("n_sub", n_sub, minimum=1)
         h = tau / n_sub
         m = x_s.copy()
         v = np.zeros_like(x_s)
@@ -206,3 +208,21 @@ class OperatorModel(Estimator):
             mean[i + 1] = (m + (mu + lam * jm) * dt * _phi1(jh))[0]
             var[i + 1] = (np.exp(2 * jh) * var[i : i + 1] + (s2 + lam * (jv + jm**2)) * dt * _phi1(2 * jh))[0]
         return Rollout(np.arange(n_steps + 1) * dt, mean, var)
+
+
+def load_model(path: Any) -> OperatorModel:
+    """Load any saved operator model (SINDy, NLL or linear) by the kind its file declares."""
+    from ._persist import read_model
+
+    kind, _ = read_model(path, ("sindy", "nll", "linear"))
+    if kind == "sindy":
+        from .sindy import SindyOperator
+
+        return SindyOperator.load(path)
+    if kind == "nll":
+        from .nll import NLLOperator
+
+        return NLLOperator.load(path)
+    from .linear import LinearOperator
+
+    return LinearOperator.load(path)
