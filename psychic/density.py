@@ -8,8 +8,9 @@ Per axis, with drift ``mu``, diffusion ``sigma**2``, jump rate ``lam`` and Gauss
 Everything here works on the generic *Gaussian-mixture-in-k* form
 ``sum_k Pois(k; n_jumps) N(x; mean + k jump_mean, var + k jump_var)``, which also carries the
 propagated form of :mod:`psychic.operator` (mean and variance integrated along the drift, jumps
-attenuated). Evaluation is in log space (log-sum-exp); the series is cut at the smallest ``k``
-whose Poisson tail mass is below ``tail`` (1e-12).
+attenuated). Evaluation is in log space (log-sum-exp); the series runs at least to the smallest
+``k`` whose Poisson tail mass is below ``tail`` (1e-12), and on while a term still adds more than
+``tail`` relative to the sum at any evaluated point (the far tails need more jumps).
 """
 
 from __future__ import annotations
@@ -50,11 +51,15 @@ def log_mixture(
         *(np.asarray(a, dtype=float) for a in (x, mean, var, n_jumps, jump_mean, jump_var))
     )
     n_max = float(np.max(n_jumps)) if n_jumps.size else 0.0
-    k_terms = n_terms(n_max, tail)
-    out = np.full(x.shape, -np.inf)
+    k_min = n_terms(n_max, tail)
     log_nj = np.log(np.where(n_jumps > 0, n_jumps, 1.0))
-    acc = None
-    for k in range(k_terms):
+    log_tail = float(np.log(tail)) - 2.0
+    acc = np.full(x.shape, -np.inf)
+    k = 0
+    # Beyond the prior's tail, keep adding terms while any is still significant where it is
+    # evaluated: far from the mean, many jumps explain a point better than few, so a cut by
+    # prior mass alone would be wrong in the tails (and depend on the rest of the batch).
+    while True:
         if k == 0:
             log_w = -n_jumps
         else:
@@ -62,10 +67,14 @@ def log_mixture(
         v = var + k * jump_var
         m = mean + k * jump_mean
         term = log_w - 0.5 * (_LOG_2PI + np.log(v) + (x - m) ** 2 / v)
-        acc = term if acc is None else np.logaddexp(acc, term)
-    if acc is not None:
-        out = acc
-    return out
+        acc = np.logaddexp(acc, term)
+        k += 1
+        if k >= k_min:
+            with np.errstate(invalid="ignore"):
+                significant = np.any(term - acc > log_tail)
+            if not significant or k >= 10_000 or not np.any(n_jumps > 0):
+                break
+    return acc
 
 
 def _mixture_derivatives(x, mean, var, n_jumps, jump_mean, jump_var, k_terms):

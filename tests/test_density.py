@@ -1,0 +1,125 @@
+"""The transition density (eq 3): normalisation, mode, truncation, and Monte Carlo of the SDE."""
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+from psychic.density import log_mixture, mixture_mode, n_terms, sample_mixture
+from psychic.linear import LinearOperator
+
+CASES = [
+    # mean, var, n_jumps, jump_mean, jump_var
+    (0.1, 1e-4, 0.4, 0.0, 9e-4),
+    (0.1, 4e-4, 2.0, 0.03, 4e-4),
+    (-0.2, 1e-3, 12.0, -0.02, 1e-4),
+    (0.0, 2e-5, 0.0, 0.0, 0.0),
+]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_integrates_to_one(case):
+    mean, var, nj, jm, jv = case
+    sd = np.sqrt(var + (nj + 6 * np.sqrt(nj + 1)) * (jv + jm**2))
+    lo, hi = mean + min(0, 40 * jm) - 12 * sd, mean + max(0, 40 * jm) + 12 * sd
+    val, _ = integrate.quad(lambda x: np.exp(log_mixture(x, *case)), lo, hi, points=[mean], limit=400)
+    assert abs(val - 1.0) < 1e-9
+
+
+def test_truncation_tail_below_1e_12():
+    for nj in (0.02, 0.4, 3.0, 25.0):
+        k = n_terms(nj)
+        assert stats.poisson.sf(k - 1, nj) < 1e-12 <= stats.poisson.sf(k - 2, nj) or k == 1
+
+
+def test_matches_explicit_long_series():
+    x = np.linspace(-0.3, 0.5, 101)
+    mean, var, nj, jm, jv = 0.05, 3e-4, 1.7, 0.02, 5e-4
+    ks = np.arange(80)
+    ref = np.log(
+        np.sum(
+            stats.poisson.pmf(ks, nj)[:, None]
+            * stats.norm.pdf(x[None], mean + ks[:, None] * jm, np.sqrt(var + ks[:, None] * jv)),
+            axis=0,
+        )
+    )
+    np.testing.assert_allclose(log_mixture(x, mean, var, nj, jm, jv), ref, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_mode_is_the_argmax(case):
+    mean, _, nj, jm, _ = case
+    mode = mixture_mode(*case)
+    xs = np.linspace(mode - 0.01, mode + 0.01, 20001)
+    grid_best = xs[np.argmax(log_mixture(xs, *case))]
+    assert abs(mode - grid_best) < 2e-6
+    if jm == 0:
+        assert mode == mean  # centred components: the mode is the mean
+    else:
+        assert mode != pytest.approx(mean + nj * jm, abs=1e-6)  # not simply the mean
+
+
+def test_samples_follow_the_density():
+    rng = np.random.default_rng(0)
+    case = (0.0, 4e-4, 1.5, 0.01, 9e-4)
+    draws = sample_mixture(rng, *(np.full(40_000, v) for v in case))
+    xs = np.sort(draws)
+    grid = np.linspace(xs[0] - 0.01, xs[-1] + 0.01, 20001)
+    cdf = integrate.cumulative_trapezoid(np.exp(log_mixture(grid, *case)), grid, initial=0.0)
+    ks = np.max(np.abs(np.interp(xs, grid, cdf) - np.arange(1, xs.size + 1) / xs.size))
+    assert ks < 1.36 / np.sqrt(xs.size) * 1.2  # KS 5 % critical value (with slack for the grid)
+
+
+def test_paper_form_matches_monte_carlo_of_the_sde_with_drift_held():
+    """Eq 3 is exact for a drift held at its start value: simulate that SDE and compare."""
+    model = LinearOperator(theta=[2.5], sigma2=[4e-4], lam=[0.8], sigma_b2=[9e-4], mu_b=[0.005])
+    x_s, g, tau = np.array([[0.05]]), np.array([[0.3]]), 0.4
+    rng = np.random.default_rng(1)
+    n, steps = 50_000, 40
+    h = tau / steps
+    mu = float(model.drift(x_s, g)[0, 0])
+    x = np.full(n, 0.05)
+    for _ in range(steps):
+        k = rng.poisson(0.8 * h, n)
+        x += (
+            mu * h
+            + np.sqrt(4e-4 * h) * rng.standard_normal(n)
+            + k * 0.005
+            + np.sqrt(k * 9e-4) * rng.standard_normal(n)
+        )
+    tr = model.transition(x_s, g, tau, "paper")
+    xs = np.sort(x)
+    grid = np.linspace(xs[0] - 0.01, xs[-1] + 0.01, 20001)
+    cdf = integrate.cumulative_trapezoid(np.exp(log_mixture(grid, *(a[0, 0] for a in tr))), grid, initial=0)
+    ks = np.max(np.abs(np.interp(xs, grid, cdf) - np.arange(1, n + 1) / n))
+    assert ks < 1.36 / np.sqrt(n) * 1.2
+
+
+def test_propagated_form_matches_monte_carlo_of_the_mean_reverting_sde():
+    """With the drift integrated along the path, mean and variance match the OU SDE with jumps.
+
+    Monte Carlo with the exact OU step over h = 2.5 ms and Poisson jumps per step (so only the
+    jump times are discretised).
+    """
+    model = LinearOperator(theta=[2.5], sigma2=[4e-4], lam=[0.4], sigma_b2=[9e-4])
+    x_s, g = np.array([[0.0]]), np.array([[0.3]])
+    rng = np.random.default_rng(2)
+    n, h, theta = 40_000, 0.0025, 2.5
+    decay, step_sd = np.exp(-theta * h), np.sqrt(4e-4 * (1 - np.exp(-2 * theta * h)) / (2 * theta))
+    for tau in (0.5, 2.0):
+        x = np.zeros(n)
+        for _ in range(round(tau / h)):
+            k = rng.poisson(0.4 * h, n)
+            x = (
+                0.3
+                + (x - 0.3) * decay
+                + step_sd * rng.standard_normal(n)
+                + np.sqrt(k * 9e-4) * rng.standard_normal(n)
+            )
+        tr = model.transition(x_s, g, tau, "propagated")
+        mean = tr.mean[0, 0] + tr.n_jumps[0, 0] * tr.jump_mean[0, 0]
+        var = tr.var[0, 0] + tr.n_jumps[0, 0] * tr.jump_var[0, 0]
+        assert abs(x.mean() - mean) < 4 * x.std() / np.sqrt(n)
+        assert abs(x.var() / var - 1) < 4 * np.sqrt(2.0 / n) * 3  # heavy tails: ~3x the Gaussian SE
+        # The paper's held drift overshoots: its mean lies far beyond the goal at 2 s.
+        if tau == 2.0:
+            assert model.transition(x_s, g, tau, "paper").mean[0, 0] > 0.3 + 0.5
