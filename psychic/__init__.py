@@ -19,6 +19,7 @@ from .exceptions import (
 from .jumps import JumpDetector, QRatio, q_ratio
 from .kramers_moyal import KMSummary, KramersMoyal, jump_parameters
 from .linear import LinearOperator
+from .nll import NLLOperator
 from .operator import OperatorModel, Rollout, Transition, load_model
 from .reachability import Coverage, ReachSet, coverage, reachability, reachability_naive
 from .sindy import SindyOperator
@@ -40,6 +41,7 @@ __all__ = [
     "KramersMoyal",
     "LinearOperator",
     "ModelFileError",
+    "NLLOperator",
     "NotFittedError",
     "OperatorModel",
     "PsychicError",
