@@ -126,6 +126,10 @@ class OperatorModel(Estimator):
         tau = as_array("tau", tau, ndim=(0, 1))
         if np.any(tau <= 0):
             raise ValidationError(f"tau: expected positive horizons in seconds, got min {float(tau.min())}")
+        if tau.ndim == 1 and tau.shape[0] not in (1, x_s.shape[0]):
+            raise ValidationError(
+                f"tau: expected a scalar or one horizon per row ({x_s.shape[0]}), got {tau.shape[0]} values"
+            )
         tau = np.broadcast_to(tau.reshape(-1, 1) if tau.ndim == 1 else tau, (x_s.shape[0], 1)).astype(float)
         mu, s2, lam, jv, jm = self._terms(x_s, g)
         n_jumps = lam * tau
