@@ -183,6 +183,12 @@ def _cmd_reach(args: argparse.Namespace) -> int:
     from .reachability import reachability
     from .trajectory import load_trajectory
 
+    if args.points < 2:
+        raise PsychicError(f"--points: expected at least 2 grid points per axis, got {args.points}")
+    if not args.margin >= 0:
+        raise PsychicError(f"--margin: expected a non-negative margin in metres, got {args.margin}")
+    if not 0 < args.level < 1:
+        raise PsychicError(f"--level: expected a credible level in (0, 1), got {args.level}")
     model = load_model(args.model)
     traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
     if traj.goals is None:

@@ -54,11 +54,13 @@ def fig_density(
     goals = np.asarray(goals, dtype=float).ravel()
     width = span if span is not None else 1.5 * float(np.ptp(np.append(goals, x_s))) + 0.1
     xs = np.linspace(min(goals.min(), x_s) - width / 3, max(goals.max(), x_s) + width / 3, 800)
+    curves = []
+    for g in goals:
+        tr = model.transition(np.array([[x_s]]), np.array([[g]]), tau, form)  # validates before drawing
+        curves.append(np.exp(log_mixture(xs, *(a[0, 0] for a in tr))))
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     total = np.zeros_like(xs)
-    for k, g in enumerate(goals):
-        tr = model.transition(np.array([[x_s]]), np.array([[g]]), tau, form)
-        p = np.exp(log_mixture(xs, *(a[0, 0] for a in tr)))
+    for k, (g, p) in enumerate(zip(goals, curves, strict=True)):
         total += p / goals.size
         ax.plot(xs, p, label=f"goal {k} at {g:.2f} m")
         ax.axvline(g, color=ax.lines[-1].get_color(), ls=":", lw=1)
@@ -179,7 +181,9 @@ def fig_reach_slices(
     per_h = reach.logp_per_horizon if reach.logp_per_horizon is not None else reach.logp[None]
     grids = reach.axes
     if len(grids) != 3:
-        raise ValueError("fig_reach_slices needs a 3-D reachability set")
+        from .exceptions import ValidationError
+
+        raise ValidationError(f"reach: fig_reach_slices needs a 3-D reachability set, got {len(grids)}-D")
     value = float(np.mean(grids[axis])) if value is None else float(value)
     idx = int(np.argmin(np.abs(grids[axis] - value)))
     keep = [a for a in range(3) if a != axis]
