@@ -33,6 +33,13 @@ def n_terms(n_jumps_max: float, tail: float = 1e-12) -> int:
     return k + 1
 
 
+def _log_poisson(k: int, n_jumps: np.ndarray, log_nj: np.ndarray) -> np.ndarray:
+    """log Pois(k; n_jumps), with n_jumps = 0 giving 0 for k = 0 and -inf otherwise."""
+    if k == 0:
+        return -n_jumps
+    return np.where(n_jumps > 0, k * log_nj - n_jumps - gammaln(k + 1.0), -np.inf)
+
+
 def log_mixture(
     x: np.ndarray,
     mean: np.ndarray,
@@ -60,13 +67,9 @@ def log_mixture(
     # evaluated: far from the mean, many jumps explain a point better than few, so a cut by
     # prior mass alone would be wrong in the tails (and depend on the rest of the batch).
     while True:
-        if k == 0:
-            log_w = -n_jumps
-        else:
-            log_w = np.where(n_jumps > 0, k * log_nj - n_jumps - gammaln(k + 1.0), -np.inf)
         v = var + k * jump_var
         m = mean + k * jump_mean
-        term = log_w - 0.5 * (_LOG_2PI + np.log(v) + (x - m) ** 2 / v)
+        term = _log_poisson(k, n_jumps, log_nj) - 0.5 * (_LOG_2PI + np.log(v) + (x - m) ** 2 / v)
         acc = np.logaddexp(acc, term)
         k += 1
         if k >= k_min:
@@ -82,9 +85,7 @@ def _mixture_derivatives(x, mean, var, n_jumps, jump_mean, jump_var, k_terms):
     logs, d1, d2 = [], [], []
     log_nj = np.log(np.where(n_jumps > 0, n_jumps, 1.0))
     for k in range(k_terms):
-        log_w = (
-            -n_jumps if k == 0 else np.where(n_jumps > 0, k * log_nj - n_jumps - gammaln(k + 1.0), -np.inf)
-        )
+        log_w = _log_poisson(k, n_jumps, log_nj)
         v = var + k * jump_var
         r = (x - (mean + k * jump_mean)) / v
         logs.append(log_w - 0.5 * (_LOG_2PI + np.log(v)) - 0.5 * r * (x - (mean + k * jump_mean)))
