@@ -1,9 +1,11 @@
 """Goal detection and discovery (paper eq 11–13): nearest goal, goal-det and goal-disc.
 
-Status: work in progress for the goal-inference issue (not exported from ``psychic``, no tests
-yet). On 15 s two-goal records goal-det is only marginally better than NN (accuracy 0.95 vs
-0.94; while moving 0.75 vs 0.71), and goal-disc does not yet label reaches: the xi need fitting
-(SINDy on the goal dynamics, Table II) and the run-ahead term needs work before this is usable.
+Status: work in progress for the goal-inference issue (not exported from ``psychic``). Tested
+today (``tests/test_goals.py``): goal-disc discovers an unlisted settled goal within 3 cm, and
+settledness separates dwelling from reaching. Not yet good enough: on 15 s records goal-det is
+only marginally better than NN (accuracy 0.955 vs 0.941; latency after a switch 0.48 vs 0.66 s
+for pick-and-place, but 0.61 vs 0.47 s after a change of mind), and goal-disc does not label
+reaches; the xi need fitting (SINDy on the goal dynamics, Table II).
 
 Settledness (eq 11–12). Over a window of ``window`` seconds the drift signal-to-noise ratio
 ``R = |mean(v)| / (std(v) + eps)`` of the hand velocity ``v`` is large while the hand travels and
