@@ -114,8 +114,9 @@ def _cmd_km(args: argparse.Namespace) -> int:
     from .trajectory import load_trajectory
 
     traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
-    km = KramersMoyal(window=args.window, mode=args.mode, jump_method=args.method).fit(traj)
-    det = JumpDetector(km=km).fit(traj)
+    # The detector fits its KramersMoyal (km_) on the record: report that one, fit once.
+    det = JumpDetector(km=KramersMoyal(window=args.window, mode=args.mode, jump_method=args.method)).fit(traj)
+    km = det.km_
     if args.json:
         g = km.global_
         print(
@@ -244,8 +245,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     sim = simulate_operator("change-of-mind", rng=args.seed, duration=20.0)
     traj, truth = sim.trajectory, sim.truth
-    km = KramersMoyal().fit(traj)
-    det = JumpDetector(km=km).fit(traj)
+    det = JumpDetector(km=KramersMoyal()).fit(traj)
+    km = det.km_
     print("psychic demo: simulated operator with a change of mind (20 s, 20 Hz, 3 axes)")
     print(f"intended goals {truth.params['goal_sequence']} of {traj.goals.shape[0]} known\n")
     print(km_report(traj, km, det))

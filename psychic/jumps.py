@@ -122,7 +122,8 @@ class JumpDetector(Estimator):
     sync_z : float
         A synchronous jump must move every axis at least this many standard deviations.
     km : KramersMoyal, optional
-        The estimator for detrending and the jump model (a default one if None).
+        The estimator (its parameters) for detrending and the jump model; a default one if None.
+        It is cloned and fitted on the record; the fitted copy is ``km_``.
 
     Attributes
     ----------
