@@ -264,6 +264,22 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         + ", ".join(_fmt(v) for v in p["jump_std"])
         + " m"
     )
+    from .reachability import reachability
+    from .sindy import SindyOperator
+
+    model = SindyOperator().fit(traj, truth.goal)
+    print("\nSINDy operator model (goal input: the intended goal):")
+    for line in model.equations():
+        if line.startswith("drift"):
+            print("  " + line)
+    i = int(np.searchsorted(traj.t, 2.0))
+    x_s = traj.x[i]
+    grid = [np.linspace(traj.goals[:, k].min() - 0.15, traj.goals[:, k].max() + 0.15, 40) for k in range(3)]
+    reach = reachability(model, x_s, traj.goals, [0.5, 1.0, 2.0], grid, form="propagated")
+    print(f"Reachability from t = {traj.t[i]:.2f} s (90 % regions, propagated form, eq 14):")
+    for h in (0.5, 1.0, 2.0):
+        inside = [k for k, g in enumerate(traj.goals) if reach.contains(g, 0.9, horizon=h)]
+        print(f"  t + {h:g} s: known goals inside the region: {inside or 'none'}")
     print(
         "\nThe assisted MuJoCo loop (MPC, Rerun recording) joins this command with the control "
         "and simulation work; today the demo runs the inference core."
@@ -315,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--truth", default=None, help="ground-truth .npz from 'psychic simulate --truth' (goal track)"
     )
-    p.add_argument("--degree", type=int, default=2, help="SINDy drift library degree in (x, g)")
+    p.add_argument("--degree", type=int, default=1, help="SINDy drift library degree in (x, g)")
     p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("reach", help="probabilistic reachability sets (eq 14) from a saved model")

@@ -23,7 +23,7 @@ import numpy as np
 from ._base import Estimator
 from ._validation import as_array, as_choice, as_int, as_positive, check_fitted, check_rng
 from .density import log_mixture, mixture_mode, sample_mixture
-from .exceptions import ValidationError
+from .exceptions import SolverError, ValidationError
 
 __all__ = ["FORMS", "OperatorModel", "Rollout", "Transition", "load_model"]
 
@@ -145,8 +145,9 @@ class OperatorModel(Estimator):
             mu_j, s2_j = self._terms(m, g)[:2]
             j = self._drift_slope(m, g)
             jh = j * h
-            v = np.exp(2 * jh) * v + s2_j * h * _phi1(2 * jh)
-            m = m + mu_j * h * _phi1(jh)
+            with np.errstate(over="ignore", invalid="ignore"):
+                v = np.exp(2 * jh) * v + s2_j * h * _phi1(2 * jh)
+                m = m + mu_j * h * _phi1(jh)
             slopes.append(j)
             lengths.append(jh)
         # Jumps arrive uniformly in [0, tau]: a jump in step j is carried by the flow of the
@@ -154,15 +155,23 @@ class OperatorModel(Estimator):
         a1 = np.zeros_like(x_s)
         a2 = np.zeros_like(x_s)
         after = np.zeros_like(x_s)  # log flow from the end of step j to tau
-        for j in reversed(range(n_sub)):
-            jh = lengths[j]
-            a1 += np.exp(after) * _phi1(jh)
-            a2 += np.exp(2 * after) * _phi1(2 * jh)
-            after = after + jh
+        with np.errstate(over="ignore", invalid="ignore"):
+            for j in reversed(range(n_sub)):
+                jh = lengths[j]
+                a1 += np.exp(after) * _phi1(jh)
+                a2 += np.exp(2 * after) * _phi1(2 * jh)
+                after = after + jh
         a1 /= n_sub
         a2 /= n_sub
         del slopes
-        jump_var = np.maximum((jv + jm**2) * a2 - jm**2 * a1**2, 0.0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            jump_var = np.maximum((jv + jm**2) * a2 - jm**2 * a1**2, 0.0)
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(v)) and np.all(np.isfinite(jump_var))):
+            raise SolverError(
+                f"tau: the model's drift diverges within {float(np.max(tau)):g} s (a locally repelling "
+                "fit); the propagated moments overflow. Use form='paper', a shorter horizon, or a "
+                "lower-degree drift library"
+            )
         return Transition(m, np.maximum(v, self.var_floor), n_jumps, jm * a1, jump_var)
 
     def logpdf_axes(self, x_t: Any, x_s: Any, g: Any, tau: Any, form: str = "paper") -> np.ndarray:
@@ -209,8 +218,15 @@ class OperatorModel(Estimator):
             m, gi = mean[i : i + 1], goals[i : i + 1]
             mu, s2, lam, jv, jm = self._terms(m, gi)
             jh = self._drift_slope(m, gi) * dt
-            mean[i + 1] = (m + (mu + lam * jm) * dt * _phi1(jh))[0]
-            var[i + 1] = (np.exp(2 * jh) * var[i : i + 1] + (s2 + lam * (jv + jm**2)) * dt * _phi1(2 * jh))[0]
+            with np.errstate(over="ignore", invalid="ignore"):
+                mean[i + 1] = (m + (mu + lam * jm) * dt * _phi1(jh))[0]
+                var[i + 1] = (
+                    np.exp(2 * jh) * var[i : i + 1] + (s2 + lam * (jv + jm**2)) * dt * _phi1(2 * jh)
+                )[0]
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
+            raise SolverError(
+                f"n_steps: the model's drift diverges within {n_steps * dt:g} s; the rollout overflows"
+            )
         return Rollout(np.arange(n_steps + 1) * dt, mean, var)
 
 

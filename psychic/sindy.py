@@ -145,7 +145,11 @@ class SindyOperator(OperatorModel):
     Parameters
     ----------
     degree : int
-        Degree of the drift library in ``(x_a, g_a)`` per axis (default 2: 1, x, g, x², x g, g²).
+        Degree of the drift library in ``(x_a, g_a)`` per axis. The default 1 (terms 1, x, g)
+        holds the paper's drift ``theta (g - x)``; 2 adds x², x g, g², which on short
+        pick-and-place records (each axis's goal takes two or three values) fits locally
+        repelling drifts on about a quarter of the axes (measured: 7-8 of 30 axis fits on 15-60 s
+        two-goal records, none at degree 1) and needs longer, richer records.
     jump_method : {"mixture", "moments"}
         How diffusion, jump rate and jump variance are fitted (module docstring).
     moment_degree : int
@@ -170,7 +174,7 @@ class SindyOperator(OperatorModel):
 
     def __init__(
         self,
-        degree: int = 2,
+        degree: int = 1,
         *,
         jump_method: str = "mixture",
         moment_degree: int = 0,

@@ -16,14 +16,16 @@ def fitted():
     return s, SindyOperator().fit(s.trajectory, s.truth.goal)
 
 
+@pytest.mark.parametrize("degree", [1, 2])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_drift_recovers_theta_without_spurious_terms(seed):
+def test_drift_recovers_theta_without_spurious_terms(seed, degree):
     """theta (g - x) with goal switches: 240 s at 20 Hz (4800 samples) recovers theta within 5 %.
 
-    Measured over 10 seeds x 3 axes: max error 3.5 % at 240 s (8 % at 120 s, 12 % at 60 s).
+    Degree 2 (1, x, g, x², x g, g²) must also select exactly {x, g}. Measured over 10 seeds x 3
+    axes at degree 2: max error 3.5 % at 240 s (8 % at 120 s, 12 % at 60 s).
     """
     s = simulate_operator("tour", rng=seed, duration=240.0, onset=0.0, hesitation_rate=0.0)
-    m = SindyOperator().fit(s.trajectory, s.truth.goal)
+    m = SindyOperator(degree=degree).fit(s.trajectory, s.truth.goal)
     for k, ax in enumerate(s.trajectory.axes):
         terms = m.drift_[k]
         assert sorted(terms.active()) == sorted([ax, f"g_{ax}"]), terms.format()
@@ -41,7 +43,7 @@ def test_numpy_terms_agree_with_pysindy_predict(fitted):
     x, g, d, dt = traj.x[:-1, :1], goal[:-1, :1], traj.increments[:, :1], traj.dt
     ref = ps.SINDy(
         optimizer=ps.SSR(alpha=1e-6, criteria="coefficient_value", normalize_columns=True),
-        feature_library=ps.PolynomialLibrary(degree=2),
+        feature_library=ps.PolynomialLibrary(degree=m.degree),
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -155,6 +157,35 @@ def test_mixture_jump_terms_are_close_to_truth():
     np.testing.assert_allclose(m.diffusion(x0, g0)[0], p["diffusion"], rtol=0.05)
     np.testing.assert_allclose(m.jump_var(x0, g0)[0], p["jump_var"], rtol=0.25)
     np.testing.assert_allclose(m.jump_rate(x0, g0)[0], p["jump_rate"], rtol=0.25)
+
+
+def test_default_library_fits_stable_drifts_on_short_pick_and_place():
+    """Degree 1 never fits a locally repelling drift on 15-30 s two-goal records (degree 2 does)."""
+    unstable = {1: 0, 2: 0}
+    for seed in range(6):
+        s = simulate_operator("two-goal", rng=seed, duration=20.0)
+        for degree in (1, 2):
+            m = SindyOperator(degree=degree).fit(s.trajectory, s.truth.goal)
+            xs = np.linspace(-0.4, 0.4, 9)
+            for k, terms in enumerate(m.drift_):
+                unstable[degree] += bool(
+                    np.any(terms.derivative_x(xs, np.full_like(xs, s.trajectory.goals[0, k])) > 0)
+                )
+    assert unstable[1] == 0 and unstable[2] > 0, unstable
+
+
+def test_diverging_model_raises_instead_of_nan():
+    """A repelling drift overflows the propagated moments: a SolverError, never NaN."""
+    from psychic import SolverError
+    from psychic.sindy import PolynomialTerms
+
+    s = simulate_operator("two-goal", rng=0, duration=20.0)
+    m = SindyOperator().fit(s.trajectory, s.truth.goal)
+    m.drift_ = [PolynomialTerms([[1, 0]], [400.0], ("x", "g_x"))] * 3  # dx/dt = 400 x
+    with pytest.raises(SolverError, match="diverges"):
+        m.transition(np.full((1, 3), 0.1), np.zeros((1, 3)), 5.0, "propagated")
+    with pytest.raises(SolverError, match="diverges"):
+        m.rollout(np.full(3, 0.1), np.zeros(3), n_steps=400, dt=0.05)
 
 
 def test_bad_input_and_not_fitted(fitted):
