@@ -56,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 for k in range(3):
                     m = ps.SINDy(
                         optimizer=ps.SSR(alpha=1e-6, normalize_columns=True),
-                        feature_library=ps.PolynomialLibrary(degree=2),
+                        feature_library=ps.PolynomialLibrary(degree=1),
                     )
                     m.fit(
                         traj.x[:-1, k : k + 1],
@@ -76,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     x1, g1 = np.array([0.1, -0.05, 0.2]), np.array([0.3, 0.25, 0.05])
     xr, gr = x1[None], g1[None]
     ref = ps.SINDy(
-        optimizer=ps.SSR(alpha=1e-6, normalize_columns=True), feature_library=ps.PolynomialLibrary(degree=2)
+        optimizer=ps.SSR(alpha=1e-6, normalize_columns=True), feature_library=ps.PolynomialLibrary(degree=1)
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
