@@ -20,11 +20,11 @@ import numpy as np
 import psychic
 from psychic.nll import NLLOperator
 from psychic.sindy import SindyOperator
+from psychic.trajectory import nearest_goal_index
 
 
 def nearest_goal(traj: psychic.Trajectory) -> np.ndarray:
-    d2 = ((traj.x[:, None, :] - traj.goals[None]) ** 2).sum(axis=2)
-    return traj.goals[np.argmin(d2, axis=1)]
+    return traj.goals[nearest_goal_index(traj.x, traj.goals)]
 
 
 def rss(model: psychic.operator.OperatorModel, traj: psychic.Trajectory, goal: np.ndarray) -> float:

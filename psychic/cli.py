@@ -141,8 +141,9 @@ def nearest_goal_track(traj) -> np.ndarray:
     """The known goal nearest to the hand at every sample (T, D): the NN goal input."""
     if traj.goals is None:
         raise PsychicError("goals: this needs known goals (a .goals.json sidecar or --goals)")
-    d2 = ((traj.x[:, None, :] - traj.goals[None]) ** 2).sum(axis=2)
-    return traj.goals[np.argmin(d2, axis=1)]
+    from .trajectory import nearest_goal_index
+
+    return traj.goals[nearest_goal_index(traj.x, traj.goals)]
 
 
 def _goal_track(traj, args: argparse.Namespace) -> tuple[np.ndarray, str]:

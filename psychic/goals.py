@@ -35,7 +35,7 @@ from ._base import Estimator
 from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
 from .kramers_moyal import check_trajectory
-from .trajectory import Trajectory
+from .trajectory import Trajectory, nearest_goal_index
 
 __all__ = ["GOAL_MODES", "GoalTracker", "settledness"]
 
@@ -177,7 +177,7 @@ class GoalTracker(Estimator):
 
     @staticmethod
     def _nearest(p: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        return np.argmin(((p[:, None, :] - goals[None]) ** 2).sum(axis=2), axis=1)
+        return nearest_goal_index(p, goals)
 
     @staticmethod
     def _integrate(x, dt, settled, jumps, jump_size, goals, xi, proximity, window=0.5) -> np.ndarray:

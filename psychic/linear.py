@@ -17,6 +17,7 @@ from ._persist import read_model, require, write_model
 from ._validation import as_array
 from .exceptions import ModelFileError, ValidationError
 from .operator import OperatorModel
+from .trajectory import nearest_goal_index
 
 __all__ = ["LinearOperator"]
 
@@ -93,7 +94,7 @@ class LinearOperator(OperatorModel):
         """Index (n,) of the known goal nearest to each row of ``g`` (0 without goals)."""
         if self._goals is None:
             return np.zeros(g.shape[0], dtype=int)
-        return np.argmin(((g[:, None, :] - self._goals[None]) ** 2).sum(axis=2), axis=1)
+        return nearest_goal_index(g, self._goals)
 
     def _terms(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
         idx = self.goal_index(g)

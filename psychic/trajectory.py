@@ -14,7 +14,7 @@ import numpy as np
 from ._validation import as_array, as_time
 from .exceptions import ValidationError
 
-__all__ = ["Trajectory", "load_trajectory", "save_trajectory"]
+__all__ = ["Trajectory", "load_trajectory", "nearest_goal_index", "save_trajectory"]
 
 _DEFAULT_AXES = ("x", "y", "z")
 _SIDECAR_SCHEMA = "psychic.trajectory-sidecar/1"
@@ -152,6 +152,11 @@ class Trajectory:
 
     def with_goals(self, goals: Any) -> Trajectory:
         return Trajectory(self.t, self.x, goals, self.name, self.meta, self.axes)
+
+
+def nearest_goal_index(points: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Index (n,) of the goal (K, D) nearest to each point (n, D), Euclidean."""
+    return np.argmin(((points[:, None, :] - goals[None]) ** 2).sum(axis=2), axis=1)
 
 
 # ---------------------------------------------------------------------- I/O
