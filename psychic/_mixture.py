@@ -35,8 +35,13 @@ def _k_max(lam_dt_max: float, tail: float = 1e-12) -> int:
 
 
 def _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact):
+    """Responsibilities over jump counts ``ks`` and the log-likelihood.
+
+    ``sigma2``, ``lam`` and ``jv`` are scalars (one law for the record) or (n,) arrays (a law
+    per step, the windowed EM).
+    """
     A = sigma2 * a
-    B = ks[None, :] * jv
+    B = ks[None, :] * np.reshape(np.asarray(jv, dtype=float), (-1, 1))
     V = np.maximum(A[:, None] + B, 1e-300)
     mu = np.maximum(lam * dt, 1e-300)
     logw = ks[None, :] * np.log(mu)[:, None] - mu[:, None] - log_fact[None, :]
@@ -46,6 +51,14 @@ def _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact):
     s = p.sum(axis=1, keepdims=True)
     ll = float(np.sum(m[:, 0] + np.log(s[:, 0])))
     return p / s, A, B, V, ll
+
+
+def _e_step(e2, dt, a, sigma2, lam, jv, ks):
+    """E-step: responsibilities g (n, K), E[G²|e, k], E[J²|e, k] and E[J|e, k] / e (n, K)."""
+    g, A, B, V, _ = _posterior(e2, dt, a, sigma2, lam, jv, ks, gammaln(ks + 1.0))
+    EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
+    EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
+    return g, EG2, EJ2, B / V
 
 
 def no_jump_fit(e: np.ndarray, a: np.ndarray, *, floor: float = 1e-12) -> MixtureFit:
@@ -118,10 +131,7 @@ def fit_jump_mixture(
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
         ks = np.arange(_k_max(lam * float(dt.max())) + 1)
-        log_fact = gammaln(ks + 1.0)
-        g, A, B, V, _ = _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact)
-        EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
-        EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
+        g, EG2, EJ2, _ = _e_step(e2, dt, a, sigma2, lam, jv, ks)
         sigma2 = max(float((np.sum((g * EG2).sum(axis=1) / a) + n_prior * p_s2) / (n + n_prior)), floor)
         k_exp = float(np.sum(g * ks[None, :]))
         k_all = k_exp + p_lam * pw
@@ -149,16 +159,14 @@ def fit_jump_mixture(
         zeros = np.zeros(n)
         return MixtureFit(sigma2, 0.0, 0.0, zeros, zeros, zeros, e2 / a, zeros, True, it)
     ks = np.arange(_k_max(lam * float(dt.max())) + 1)
-    g, A, B, V, _ = _posterior(e2, dt, a, sigma2, lam, jv, ks, gammaln(ks + 1.0))
-    EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
-    EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
+    g, EG2, EJ2, shrink_j = _e_step(e2, dt, a, sigma2, lam, jv, ks)
     return MixtureFit(
         sigma2,
         lam,
         jv,
         jumps=(g * ks[None, :]).sum(axis=1),
         jump_prob=1.0 - g[:, 0],
-        jump_mean=(g * (B / V)).sum(axis=1) * e,
+        jump_mean=(g * shrink_j).sum(axis=1) * e,
         diffusion_part=(g * EG2).sum(axis=1) / a,
         jump_part=(g * EJ2).sum(axis=1),
         converged=converged,
@@ -218,18 +226,7 @@ def fit_local_mixture(
     counts = start.jumps
     for _ in range(n_iter):
         ks = np.arange(_k_max(float(np.max(lam * dt))) + 1)
-        log_fact = gammaln(ks + 1.0)
-        A = sigma2 * a
-        B = ks[None, :] * jv[:, None]
-        V = np.maximum(A[:, None] + B, 1e-300)
-        mu = np.maximum(lam * dt, 1e-300)
-        logp = ks[None, :] * np.log(mu)[:, None] - mu[:, None] - log_fact[None, :]
-        logp = logp - 0.5 * (np.log(2 * np.pi * V) + e2[:, None] / V)
-        logp -= logp.max(axis=1, keepdims=True)
-        g = np.exp(logp)
-        g /= g.sum(axis=1, keepdims=True)
-        EG2 = A[:, None] * (1.0 - A[:, None] / V) + (A[:, None] / V) ** 2 * e2[:, None]
-        EJ2 = B * (1.0 - B / V) + (B / V) ** 2 * e2[:, None]
+        g, EG2, EJ2, _ = _e_step(e2, dt, a, sigma2, lam, jv, ks)
         dpart = (g * EG2).sum(axis=1) / a
         counts = (g * ks[None, :]).sum(axis=1)
         jpart = (g[:, 1:] * EJ2[:, 1:]).sum(axis=1)
