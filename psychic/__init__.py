@@ -13,6 +13,7 @@ from .exceptions import (
     ModelFileError,
     NotFittedError,
     PsychicError,
+    SimulationError,
     SolverError,
     ValidationError,
 )
@@ -62,6 +63,7 @@ __all__ = [
     "ReachSet",
     "Rollout",
     "Simulated",
+    "SimulationError",
     "SindyOperator",
     "SolverError",
     "StudyResult",

@@ -13,6 +13,7 @@ __all__ = [
     "ModelFileError",
     "NotFittedError",
     "PsychicError",
+    "SimulationError",
     "SolverError",
     "ValidationError",
 ]
@@ -40,3 +41,7 @@ class ModelFileError(PsychicError, ValueError):
 
 class SolverError(PsychicError, RuntimeError):
     """A numerical solver failed, timed out or returned garbage."""
+
+
+class SimulationError(PsychicError, RuntimeError):
+    """The physics simulation became invalid: a MuJoCo warning, a non-finite or runaway state."""
