@@ -22,10 +22,11 @@ from .goal_metrics import BayesianGoalFilter, BayesianGoalPosterior, GoalMetrics
 from .goals import GOAL_MODES, GoalTracker, settledness
 from .jumps import JumpDetector, QRatio, q_ratio
 from .kramers_moyal import KMSummary, KramersMoyal, jump_parameters
-from .linear import LinearOperator
+from .linear import JumpDiffusionParams, LinearOperator
 from .nll import NLLOperator
 from .online import Belief, OnlineInference
-from .operator import OperatorModel, Rollout, Transition, load_model
+from .loading import load_model
+from .operator import OperatorModel, Rollout, Terms, Transition
 from .reachability import Coverage, ReachSet, coverage, reachability, reachability_naive
 from .sindy import SindyOperator
 from .study import StudyResult, make_cohort, run_study
@@ -49,6 +50,7 @@ __all__ = [
     "GoalTracker",
     "GroundTruth",
     "InsufficientDataError",
+    "JumpDiffusionParams",
     "JumpDetector",
     "KMSummary",
     "KramersMoyal",
@@ -66,6 +68,7 @@ __all__ = [
     "SimulationError",
     "SindyOperator",
     "SolverError",
+    "Terms",
     "StudyResult",
     "Trajectory",
     "Transition",

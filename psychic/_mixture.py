@@ -10,7 +10,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import gammaln, pdtrc
+from scipy.special import gammaln
+
+from .density import poisson_cutoff
 
 
 class MixtureFit(NamedTuple):
@@ -26,12 +28,9 @@ class MixtureFit(NamedTuple):
     n_iter: int
 
 
-def _k_max(lam_dt_max: float, tail: float = 1e-12) -> int:
-    """Smallest jump count whose Poisson tail mass beyond it is below ``tail`` (at least 1)."""
-    k = 1
-    while pdtrc(k, max(lam_dt_max, 1e-12)) > tail and k < 200:
-        k += 1
-    return k
+def _k_max(lam_dt_max: float) -> int:
+    """Largest jump count in the series (at least 1): :func:`psychic.density.poisson_cutoff`."""
+    return max(poisson_cutoff(max(lam_dt_max, 1e-12)), 1)
 
 
 def _posterior(e2, dt, a, sigma2, lam, jv, ks, log_fact):

@@ -18,19 +18,27 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import gammaln, pdtrc
 
-__all__ = ["log_mixture", "mixture_mode", "n_terms", "sample_mixture"]
+__all__ = ["log_mixture", "mixture_mode", "n_terms", "poisson_cutoff", "sample_mixture"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 
-def n_terms(n_jumps_max: float, tail: float = 1e-12) -> int:
-    """Number of terms ``K + 1`` so that ``P(k > K) < tail`` for a Poisson mean ``n_jumps_max``."""
+def poisson_cutoff(n_jumps_max: float, tail: float = 1e-12) -> int:
+    """The smallest jump count ``K`` with ``P(k > K) < tail`` for a Poisson mean ``n_jumps_max``.
+
+    The one truncation rule of every Poisson series here (the densities and the jump EM).
+    """
     if not n_jumps_max > 0:
-        return 1
+        return 0
     k = 0
     while pdtrc(k, n_jumps_max) >= tail and k < 10_000:
         k += 1
-    return k + 1
+    return k
+
+
+def n_terms(n_jumps_max: float, tail: float = 1e-12) -> int:
+    """Number of series terms ``K + 1`` (:func:`poisson_cutoff`)."""
+    return poisson_cutoff(n_jumps_max, tail) + 1
 
 
 def _log_poisson(k: int, n_jumps: np.ndarray, log_nj: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from ._validation import as_array
 from .exceptions import InsufficientDataError, ValidationError
 from .goals import DEFAULT_XI, _inputs, _integrate, goal_features
-from .kramers_moyal import check_trajectory
+from .trajectory import check_trajectory
 
 __all__ = ["GoalDynamicsFit", "fit_goal_dynamics"]
 

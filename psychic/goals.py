@@ -39,7 +39,7 @@ from scipy.special import chdtri, erf
 from ._base import Estimator
 from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
-from .kramers_moyal import check_trajectory
+from .trajectory import check_trajectory
 from .trajectory import Trajectory, nearest_goal_index
 
 __all__ = [
@@ -181,6 +181,7 @@ class SettledScore:
         self.window, self.mad_floor, self.history = window, mad_floor, history
         self._steps: deque[tuple[float, np.ndarray]] = deque()
         self._sum = np.zeros(n_axes)
+        self.velocity = np.zeros(n_axes)
         self._sum2 = np.zeros(n_axes)
         self._null_d = float(np.sqrt(chdtri(n_axes, 0.05)))
         self._calm = SortedWindow(history)  # calm SNR values, combined
@@ -220,6 +221,7 @@ class SettledScore:
             s_axes[k] = _s_settled_scalar(rk, null1, self._mad(store, rk))
         speed = math.sqrt(float(mean @ mean))
         v_dir = mean / speed if speed > 0 else np.zeros_like(mean)
+        self.velocity = mean  # the window's mean velocity (m/s), read by the online belief
         return s, s_axes, v_dir
 
 

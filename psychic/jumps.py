@@ -42,7 +42,8 @@ from ._ecod import ecod_window_scores
 from ._mixture import jump_posterior
 from ._validation import as_fraction, as_int, as_positive, check_fitted
 from .exceptions import ValidationError
-from .kramers_moyal import KramersMoyal, check_trajectory
+from .kramers_moyal import KramersMoyal
+from .trajectory import check_trajectory
 from .trajectory import Trajectory
 
 __all__ = ["JumpDetector", "QRatio", "q_ratio"]

@@ -38,7 +38,7 @@ lambda from a tiny noisy sigma_b.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -47,9 +47,9 @@ from ._mixture import fit_jump_mixture, fit_local_mixture, no_jump_fit
 from ._validation import as_choice, as_int, as_positive, check_fitted
 from ._windows import window_bounds, window_sum
 from .exceptions import InsufficientDataError, ValidationError
-from .trajectory import Trajectory
+from .trajectory import Trajectory, check_trajectory
 
-__all__ = ["KMSummary", "KramersMoyal", "check_trajectory", "jump_parameters"]
+__all__ = ["KMSummary", "KramersMoyal", "jump_parameters"]
 
 
 class KMSummary(NamedTuple):
@@ -65,19 +65,6 @@ class KMSummary(NamedTuple):
     jump_var: np.ndarray
     jump_rate: np.ndarray
     diffusion: np.ndarray
-
-
-def check_trajectory(traj: object, *, min_samples: int, name: str = "traj") -> Trajectory:
-    if not isinstance(traj, Trajectory):
-        raise ValidationError(
-            f"{name}: expected a psychic.Trajectory, got {type(traj).__name__} "
-            "(build one with Trajectory(t, x))"
-        )
-    if traj.n_samples < min_samples:
-        raise InsufficientDataError(
-            f"{name}: needs at least {min_samples} samples for this estimate, got {traj.n_samples}"
-        )
-    return traj
 
 
 class _Sums(NamedTuple):
@@ -116,35 +103,65 @@ def _cumulants(s: _Sums) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     return c2, c4, c6, z
 
 
+class _Ops(NamedTuple):
+    """Elementwise operations of one array backend, so eq 8–9 is written once for numpy and CasADi."""
+
+    where: Any
+    maximum: Any
+    minimum: Any
+    both: Any
+    finite: Any
+
+
+_NUMPY_OPS = _Ops(
+    np.where, np.maximum, np.minimum, np.logical_and, lambda v: np.where(np.isfinite(v), v, 0.0)
+)
+
+
+def _casadi_ops() -> _Ops:
+    import casadi as ca
+
+    return _Ops(ca.if_else, ca.fmax, ca.fmin, ca.logic_and, lambda v: v)
+
+
 def jump_parameters(
-    m2: np.ndarray,
-    m4: np.ndarray,
-    m6: np.ndarray,
+    m2: Any,
+    m4: Any,
+    m6: Any,
     *,
-    jump_var: np.ndarray | None = None,
-    min_jump_var: np.ndarray | float = 0.0,
+    jump_var: Any = None,
+    min_jump_var: Any = 0.0,
     max_rate: float = np.inf,
     floor: float = 1e-12,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    backend: str = "numpy",
+) -> tuple[Any, Any, Any]:
     """Eq 8–9 with every division guarded: returns ``(jump_var, jump_rate, diffusion)``.
 
-    ``M4 <= 0`` (or ``M6 <= 0``) means no identifiable jumps: ``lambda = sigma_b**2 = 0``.
+    ``sigma_b² = M6 / (5 M4)``, ``lambda = M4 / (3 sigma_b⁴)``, ``sigma² = M2 - lambda sigma_b²``.
+    ``M4 <= 0`` (or ``M6 <= 0``) means no identifiable jumps: ``lambda = sigma_b² = 0``.
     A given ``jump_var`` (pooled) replaces ``M6 / (5 M4)``. ``min_jump_var`` and ``max_rate``
-    bound the jumps to what is identifiable (larger than a step's noise, rarer than every step).
+    bound the jumps to what is identifiable (larger than a step's noise, rarer than every step);
+    ``sigma² >= floor``. ``backend="casadi"`` evaluates the same formulas on CasADi expressions
+    (the SINDy model's symbolic twin).
     """
-    m2, m4, m6 = np.asarray(m2, float), np.asarray(m4, float), np.asarray(m6, float)
-    # Divisions only where they are defined (np.divide's where=): no warnings, no NaN.
-    if jump_var is None:
-        jv = np.divide(m6, 5.0 * m4, out=np.zeros(np.broadcast(m4, m6).shape), where=(m4 > 0) & (m6 > 0))
+    if backend == "casadi":
+        ops = _casadi_ops()
     else:
-        jv = np.broadcast_to(np.asarray(jump_var, float), m4.shape)
-        jv = np.where(m4 > 0, jv, 0.0)
-    jv = np.where(jv > 0, np.maximum(jv, min_jump_var), 0.0)
-    lam = np.divide(m4, 3.0 * jv * jv, out=np.zeros_like(jv), where=jv > 0)
-    lam = np.clip(np.where(np.isfinite(lam), lam, 0.0), 0.0, max_rate)
-    jv = np.where(lam > 0, jv, 0.0)
-    diffusion = np.maximum(m2 - lam * jv, floor)
-    return jv, lam, diffusion
+        ops = _NUMPY_OPS
+        m2, m4, m6 = np.asarray(m2, float), np.asarray(m4, float), np.asarray(m6, float)
+    # Each division only sees a denominator that is positive where its result is used.
+    if jump_var is None:
+        ok = ops.both(m4 > 0, m6 > 0)
+        jv = ops.where(ok, m6 / (5.0 * ops.where(ok, m4, 1.0)), 0.0)
+    else:
+        jv = ops.where(m4 > 0, jump_var, 0.0)
+    jv = ops.where(jv > 0, ops.maximum(jv, min_jump_var), 0.0)
+    pos = jv > 0
+    safe = ops.where(pos, jv, 1.0)
+    lam = ops.where(pos, m4 / (3.0 * safe * safe), 0.0)
+    lam = ops.minimum(ops.maximum(ops.finite(lam), 0.0), max_rate)
+    jv = ops.where(lam > 0, jv, 0.0)
+    return jv, lam, ops.maximum(m2 - lam * jv, floor)
 
 
 class KramersMoyal(Estimator):

@@ -38,9 +38,10 @@ from ._persist import read_model, require, write_model
 from ._validation import as_array, as_fraction, as_int, as_positive, check_fitted
 from .density import log_mixture, n_terms
 from .exceptions import InsufficientDataError, ModelFileError, SolverError, ValidationError
-from .kramers_moyal import check_trajectory
-from .linear import _PARAMS, LinearOperator
-from .trajectory import Trajectory
+from .trajectory import check_trajectory
+from .linear import PARAM_NAMES, JumpDiffusionParams, LinearOperator
+from .operator import OperatorModel, Terms
+from .trajectory import Trajectory, nearest_goal_index
 
 __all__ = ["NLLOperator"]
 
@@ -157,14 +158,14 @@ def _fit_goal(
     return np.clip(res.x.reshape(shape) / c, lower, upper)
 
 
-class NLLOperator(LinearOperator):
+class NLLOperator(OperatorModel):
     """The paper's NLL baseline: eq 3 fitted by maximum likelihood per known goal, EM over goals.
 
-    A fitted model is a :class:`LinearOperator` (``mu = theta (g - x)`` with per-goal parameters;
-    a row's goal input selects the parameters of the nearest known goal), so it has the whole
-    operator-model protocol: ``drift``, ``diffusion``, ``jump_rate``, ``jump_var``, ``jump_mean``
-    (x, g (n, D) -> (n, D)), ``logpdf``, ``predict`` (MAP), ``rollout``, ``equations`` and
-    ``save`` / ``load``.
+    A fitted model holds a :class:`LinearOperator` (``model_``: ``mu = theta (g - x)`` with
+    per-goal parameters; a row's goal input selects the parameters of the nearest known goal)
+    and evaluates through it, so it has the whole operator-model protocol: ``drift``,
+    ``diffusion``, ``jump_rate``, ``jump_var``, ``jump_mean`` (x, g (n, D) -> (n, D)), ``logpdf``,
+    ``predict`` (MAP), ``rollout``, ``to_casadi``, ``equations`` and ``save`` / ``load``.
 
     Parameters
     ----------
@@ -205,8 +206,9 @@ class NLLOperator(LinearOperator):
     Attributes
     ----------
     goals_ : (K, D) known goals (m).
-    params_ : dict of (K, D) arrays ``theta`` (1/s), ``sigma2`` (m²/s), ``lam`` (1/s),
-        ``sigma_b2`` (m²), ``mu_b`` (m).
+    params_ : dict of (K, D) arrays ``theta`` (1/s), ``diffusion`` sigma² (m²/s), ``jump_rate``
+        lambda (1/s), ``jump_var`` sigma_b² (m²), ``jump_mean`` mu_b (m).
+    model_ : the fitted law as a :class:`LinearOperator`.
     posterior_ : (T-1, K) per-step goal posteriors (the responsibilities of the last E-step).
     goal_index_ : (T-1,) the most probable goal of each step.
     weights_ : (K,) mixing weights pi_k.
@@ -259,24 +261,37 @@ class NLLOperator(LinearOperator):
         as_int("min_samples", self.min_samples, minimum=4)
 
     # ---------------------------------------------------------------- fitting
-    def fit(self, traj: Trajectory, goals: Any = None) -> NLLOperator:
-        """Fit eq 3 per known goal by maximum likelihood, with EM over the goals; returns ``self``.
+    def fit(self, traj: Trajectory, goal_track: Any = None) -> NLLOperator:
+        """Fit eq 3 per known goal by maximum likelihood; returns ``self``.
 
         Parameters
         ----------
         traj : Trajectory
             Hand positions (T, D) in metres at times (T,) in seconds; sampling may be irregular.
-        goals : (K, D), optional
-            Known goals in metres; ``traj.goals`` by default.
+            Its ``goals`` (K, D) are the known goals.
+        goal_track : (T, D), optional
+            The goal to condition each step on (the operator-model protocol's goal track): each
+            step is assigned to the known goal nearest its row, and the per-goal maximum
+            likelihood runs on those fixed assignments. ``None`` (default): the goal of each
+            step is latent and EM over the known goals estimates it (the paper's baseline).
         """
         self._check_params()
         traj = check_trajectory(traj, min_samples=self.min_samples)
-        goals = self._check_goals(traj, goals)
+        goals = self._check_goals(traj)
+        resp = None
+        if goal_track is not None:
+            track = as_array("goal_track", goal_track, ndim=(1, 2))
+            track = np.broadcast_to(track, traj.x.shape) if track.ndim == 1 else track
+            if track.shape != traj.x.shape:
+                raise ValidationError(
+                    f"goal_track: expected shape {traj.x.shape} (one goal per sample), got {track.shape}"
+                )
+            resp = np.eye(goals.shape[0])[nearest_goal_index(track[:-1], goals)]
         # L-BFGS-B's BLAS calls are tiny (5 D parameters): threads only add start-up and contention.
         with threadpool_limits(limits=1, user_api="blas"):
-            return self._fit(traj, goals)
+            return self._fit(traj, goals, resp)
 
-    def _fit(self, traj: Trajectory, goals: np.ndarray) -> NLLOperator:
+    def _fit(self, traj: Trajectory, goals: np.ndarray, fixed: np.ndarray | None) -> NLLOperator:
         x = traj.x
         s = _Steps(x[:-1], x[1:], np.diff(x, axis=0), traj.dt)
         n = s.dt.shape[0]
@@ -292,6 +307,8 @@ class NLLOperator(LinearOperator):
         else:
             u, scale, jumps, s2_ref = self._initial(s, goals, lam_max)
             pi = np.full(goals.shape[0], 1.0 / goals.shape[0])
+        if fixed is not None:
+            pi = np.maximum(fixed.mean(axis=0), 1e-300)
         jump_floor = np.maximum(self.min_jump_ratio * s2_ref * float(np.median(s.dt)), self.var_floor)
         u[:, 4] = np.maximum(u[:, 4], np.log(jump_floor))
         table = _table(u, scale, jumps)
@@ -301,9 +318,9 @@ class NLLOperator(LinearOperator):
         it = 0
         while it < self.max_iter and not converged:
             it += 1
-            resp = np.exp(logp - np.logaddexp.reduce(logp, axis=1, keepdims=True))
+            resp = np.exp(logp - np.logaddexp.reduce(logp, axis=1, keepdims=True)) if fixed is None else fixed
             u_new, jumps_new = self._m_step(s, goals, resp, u, scale, jumps, lam_max, jump_floor)
-            pi = resp.mean(axis=0)
+            pi = resp.mean(axis=0) if fixed is None else pi
             table = _table(u_new, scale, jumps_new)
             logp = self._log_joint(s, goals, table, pi)
             ll_new = float(np.logaddexp.reduce(logp, axis=1).sum())
@@ -314,7 +331,7 @@ class NLLOperator(LinearOperator):
             same = np.array_equal(jumps_new, jumps)
             converged = same and abs(ll_new - ll) <= self.tol * n and float(du.max()) <= np.sqrt(self.tol)
             u, jumps, ll = u_new, jumps_new, ll_new
-        resp = np.exp(logp - np.logaddexp.reduce(logp, axis=1, keepdims=True))
+        resp = np.exp(logp - np.logaddexp.reduce(logp, axis=1, keepdims=True)) if fixed is None else fixed
         if not (np.isfinite(ll) and all(np.all(np.isfinite(v)) for v in table.values())):
             raise SolverError(f"NLLOperator: the EM returned non-finite parameters or log-likelihood ({ll})")
         self._set_state(goals, table, pi)
@@ -327,15 +344,13 @@ class NLLOperator(LinearOperator):
         return self
 
     @staticmethod
-    def _check_goals(traj: Trajectory, goals: Any) -> np.ndarray:
-        if goals is None:
-            if traj.goals is None:
-                raise ValidationError(
-                    "goals: NLLOperator needs the known goals (K, D) in metres; pass goals= or a "
-                    "trajectory with goals"
-                )
-            goals = traj.goals
-        goals = as_array("goals", goals, ndim=(1, 2))
+    def _check_goals(traj: Trajectory) -> np.ndarray:
+        if traj.goals is None:
+            raise ValidationError(
+                "traj: NLLOperator needs the known goals (K, D) in metres; give the trajectory its goals "
+                "(Trajectory(..., goals=...) or traj.with_goals(...))"
+            )
+        goals = as_array("goals", traj.goals, ndim=(1, 2))
         goals = goals.reshape(1, -1) if goals.ndim == 1 else goals
         d = traj.n_axes
         if goals.shape[1] != d or goals.shape[0] == 0:
@@ -417,8 +432,10 @@ class NLLOperator(LinearOperator):
         tau = s.dt[:, None, None]
         xs = s.xs[:, None]
         mean = xs + table["theta"][None] * (goals[None] - xs) * tau
-        var = np.maximum(table["sigma2"][None] * tau, self.var_floor)
-        lp = log_mixture(s.xe[:, None], mean, var, table["lam"][None] * tau, table["mu_b"], table["sigma_b2"])
+        var = np.maximum(table["diffusion"][None] * tau, self.var_floor)
+        lp = log_mixture(
+            s.xe[:, None], mean, var, table["jump_rate"][None] * tau, table["jump_mean"], table["jump_var"]
+        )
         return lp.sum(axis=2) + np.log(np.maximum(pi, 1e-300))
 
     def _m_step(
@@ -474,16 +491,41 @@ class NLLOperator(LinearOperator):
 
     # ---------------------------------------------------------------- state
     def _set_state(self, goals: np.ndarray, table: dict[str, np.ndarray], pi: np.ndarray) -> None:
-        lin = LinearOperator(**table, goals=goals)  # validates shapes, signs and finiteness
-        self._table, self._goals, self.n_features_in_ = lin._table, lin._goals, lin.n_features_in_
-        self.goals_ = lin._goals.copy()
-        self.params_ = {name: lin._table[name].copy() for name in _PARAMS}
+        lin = LinearOperator(JumpDiffusionParams(**table), goals=goals)
+        self.params_ = lin.table_  # validates shapes, signs and finiteness
+        self.goals_ = lin.goals_
+        self.model_ = lin
+        self.n_features_in_ = lin.n_features_in_
         self.weights_ = np.asarray(pi, dtype=float).copy()
 
     def to_linear(self) -> LinearOperator:
         """The fitted model as a plain :class:`LinearOperator` (same parameters and goals)."""
-        check_fitted(self, "params_")
-        return LinearOperator(**self.params_, goals=self.goals_)
+        check_fitted(self, "model_")
+        return LinearOperator(JumpDiffusionParams(**self.params_), goals=self.goals_)
+
+    # ---------------------------------------------------------------- the terms (the fitted law's)
+    linear_drift = True
+
+    def _terms(self, x: np.ndarray, g: np.ndarray) -> Terms:
+        check_fitted(self, "model_")
+        return self.model_._terms(x, g)
+
+    def _drift_slope(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        return self.model_._drift_slope(x, g)
+
+    def _casadi_terms(self, x: Any, g: Any, p: Any) -> Terms:
+        return self.model_._casadi_terms(x, g, p)
+
+    def _check_casadi(self) -> None:
+        check_fitted(self, "model_")
+
+    def parameter_vector(self) -> np.ndarray:
+        check_fitted(self, "model_")
+        return self.model_.parameter_vector()
+
+    def casadi_structure(self) -> tuple:
+        check_fitted(self, "model_")
+        return self.model_.casadi_structure()
 
     def goal_posterior(self, traj: Trajectory) -> np.ndarray:
         """Per-step goal posteriors (T-1, K) of ``traj`` under the fitted model (one E-step)."""
@@ -509,15 +551,15 @@ class NLLOperator(LinearOperator):
 
     def equations(self) -> list[str]:
         """Per goal and axis: ``dx = theta (g_x - x) dt + sqrt(sigma²) dW + N(mu_b, sigma_b²) dP``."""
-        check_fitted(self, "params_")
-        return super().equations()
+        check_fitted(self, "model_")
+        return self.model_.equations()
 
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the fitted model as schema-versioned JSON (kind ``"nll"``); returns the path."""
         check_fitted(self, "params_")
         model = {
-            **self._model_dict(),
+            **self.model_._model_dict(),
             "weights": self.weights_.tolist(),
             "loglik": self.loglik_,
             "n_iter": self.n_iter_,
@@ -540,7 +582,7 @@ class NLLOperator(LinearOperator):
             est = cls(**hyper)
             est._check_params()
             goals = as_array("goals", require(model, "goals", source), ndim=2)
-            table = {n: as_array(n, require(model, n, source), shape=goals.shape) for n in _PARAMS}
+            table = {n: as_array(n, require(model, n, source), shape=goals.shape) for n in PARAM_NAMES}
             weights = as_array("weights", require(model, "weights", source), shape=(goals.shape[0],))
             if np.any(weights < 0) or abs(float(weights.sum()) - 1.0) > 1e-9:
                 raise ValidationError(f"weights: expected non-negative weights summing to 1, got {weights}")
@@ -560,8 +602,8 @@ def _table(u: np.ndarray, scale: np.ndarray, jumps: np.ndarray) -> dict[str, np.
     theta, s2, lam, mu_b, sb2 = _unpack(u.transpose(1, 0, 2), scale)
     return {
         "theta": np.array(theta),
-        "sigma2": np.array(s2),
-        "lam": np.where(jumps, lam, 0.0),
-        "sigma_b2": np.where(jumps, sb2, 0.0),
-        "mu_b": np.where(jumps, mu_b, 0.0),
+        "diffusion": np.array(s2),
+        "jump_rate": np.where(jumps, lam, 0.0),
+        "jump_var": np.where(jumps, sb2, 0.0),
+        "jump_mean": np.where(jumps, mu_b, 0.0),
     }

@@ -57,7 +57,11 @@ from .goals import (
     goal_step,
 )
 from .jumps import jump_budget
-from .kramers_moyal import jump_parameters
+from .kramers_moyal import KMSummary, jump_parameters
+from .linear import LinearOperator
+from .operator import OperatorModel
+from .sindy import SindyOperator
+from .trajectory import default_axes
 
 __all__ = ["Belief", "OnlineInference"]
 
@@ -66,33 +70,61 @@ _SSR_KEYS = {
 }  # fmt: skip
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Belief:
-    """What the online inference believes after a sample.
+    """What the online inference believes after a sample: the controller's input.
 
-    ``goal`` (D,) the strategy's goal (m); ``goal_index`` its known-goal index (-1: discovered,
-    or no known goals); ``posterior`` (K,) over the known goals (the eq-13 proximity weights of
-    the dynamic goal; of the hand for ``"nn"``); ``jump`` (D,) a jump in the last step per axis;
-    ``synchronous`` on all axes at once; ``settled`` (D,) per-axis ``S_settled`` and
-    ``settled_score`` the combined one that drives eq 13; ``dynamic_goal`` (D,); ``model`` the
-    current coefficients (``"drift"`` (D, p) with ``"terms"`` their names, or the NLL's
-    ``"theta"``, ``"sigma2"``, ... (K, D); and ``"diffusion"``, ``"jump_rate"``, ``"jump_var"``
-    (D,)); ``km`` the causal windowed KM moments and eq 8–9 parameters (D,) each;
-    ``prediction`` (D,) the MAP position ``horizon`` seconds ahead.
+    Attributes
+    ----------
+    t : float
+        Time of the sample (s).
+    n_samples : int
+        Samples seen so far, this one included.
+    goal : (D,)
+        The strategy's goal (m): the known goal nearest the hand (``"nn"``), the known goal
+        nearest the dynamic goal (``"det"``), the dynamic goal itself (``"disc"``).
+    goal_index : int
+        Index of ``goal`` among the known goals; -1 for a discovered goal or no known goals.
+    goal_weights : (K,)
+        Eq 13's softmax proximity weights over the known goals (of the dynamic goal; of the hand
+        for ``"nn"``), summing to 1; shape (0,) without known goals. They rank the goals; they are
+        not a calibrated posterior.
+    jump : (D,) bool
+        A jump in the last step, per axis; ``synchronous``: on all axes at once.
+    settled : float
+        The combined settledness ``S_settled`` in [0, 1] that drives eq 13 (1: at rest), as
+        :attr:`psychic.GoalTracker.settled_`; ``settled_axes`` (D,) the per-axis scores.
+    velocity : (D,)
+        Mean hand velocity over the settledness window (m/s).
+    dynamic_goal : (D,)
+        Eq 13's dynamic goal (m).
+    km : KMSummary
+        Causal windowed Kramers–Moyal moments and their eq 8–9 parameters, each (D,).
+    model : OperatorModel
+        The streamed operator model as a fitted model (:class:`psychic.SindyOperator` from the
+        online coefficients, or the NLL baseline's law as a :class:`psychic.LinearOperator`):
+        it can ``rollout``, ``predict`` and ``to_casadi``; every snapshot of one stream has the
+        same ``casadi_structure()``, so a controller feeds its ``parameter_vector()`` to one
+        parametric CasADi function.
+    prediction : (D,)
+        The model's MAP position ``horizon`` seconds ahead toward ``goal`` (m).
+    horizon : float
+        Prediction horizon (s).
     """
 
     t: float
     n_samples: int
     goal: np.ndarray
     goal_index: int
-    posterior: np.ndarray
+    goal_weights: np.ndarray
     jump: np.ndarray
     synchronous: bool
-    settled: np.ndarray
-    settled_score: float
+    settled: float
+    settled_axes: np.ndarray
+    velocity: np.ndarray
     dynamic_goal: np.ndarray
-    model: dict[str, Any] = field(repr=False)
-    km: dict[str, np.ndarray] = field(repr=False)
+    km: KMSummary = field(repr=False)
+    model: OperatorModel = field(repr=False)
     prediction: np.ndarray = field(repr=False)
     horizon: float = 0.0
 
@@ -213,7 +245,6 @@ class OnlineInference:
         self.nll_max_iter = as_int("nll_max_iter", nll_max_iter, minimum=1)
         self.nll_warm_start = bool(nll_warm_start)
         self._powers = polynomial_powers(self.degree)
-        self._term_names = tuple(f"x^{px} g^{pg}" for px, pg in self._powers)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -443,58 +474,59 @@ class OnlineInference:
     ) -> Belief:
         dim = x.shape[0]
         if self.goals is None:
-            post = np.zeros(0)
+            weights = np.zeros(0)
         else:
-            post = _softmax_weights(x if self.mode == "nn" else self._g, self.goals, self.proximity)
+            weights = _softmax_weights(x if self.mode == "nn" else self._g, self.goals, self.proximity)
         h = self.horizon
         self._theta = self._features(x, self._goal)  # the next step's library rows
-        if self.model == "sindy":
-            mu = np.einsum("ap,ap->a", self._theta, self._coef)
-            prediction = x + mu * h
-            model: dict[str, Any] = {"drift": self._coef.copy(), "terms": self._term_names}
-        else:
-            if self._nll_fitted:
-                prediction = self._nll.predict(x[None], self._goal[None], h)[0]
-                model = {name: v.copy() for name, v in self._nll.params_.items()}
-            else:
-                prediction = x.copy()
-                model = {}
         if self.n_samples_:
             s2, jv = self._noise_terms()
             lam = self._n_jumps / max(self._elapsed, 1e-300)
         else:
             s2 = lam = jv = np.zeros(dim)
         self._jump_sizes = np.sqrt(jv)  # the next step's jump push (eq 13), causal
-        model.update(diffusion=s2, jump_rate=lam, jump_var=jv)
-        km = self._km_moments(dim)
+        if self.model == "sindy":
+            model: OperatorModel = SindyOperator.from_coefficients(
+                self._powers, self._coef.copy(), s2, lam, jv, axes=default_axes(dim), degree=self.degree
+            )
+            # zero-mean jumps: the MAP of the held-drift density is its mean
+            prediction = x + np.einsum("ap,ap->a", self._theta, self._coef) * h
+        elif self._nll_fitted:
+            model = self._nll.to_linear()
+            prediction = model.predict(x[None], self._goal[None], h)[0]
+        else:  # before the first NLL fit: no drift, the stream's own noise terms
+            law = {"theta": 0.0, "diffusion": np.maximum(s2, OperatorModel.var_floor), "jump_rate": lam}
+            model = LinearOperator({**law, "jump_var": jv}, goals=self.goals)
+            prediction = x.copy()
         return Belief(
             t=t,
             n_samples=self.n_samples_ + 1,
             goal=self._goal.copy(),
             goal_index=self._index,
-            posterior=post,
+            goal_weights=weights,
             jump=jump.copy(),
             synchronous=bool(sync),
-            settled=np.asarray(s_axes, dtype=float).copy(),
-            settled_score=float(s),
+            settled=float(s),
+            settled_axes=np.asarray(s_axes, dtype=float).copy(),
+            velocity=self._settle.velocity.copy(),
             dynamic_goal=self._g.copy(),
+            km=self._km_moments(dim),
             model=model,
-            km=km,
             prediction=prediction,
             horizon=h,
         )
 
-    def _km_moments(self, dim: int) -> dict[str, np.ndarray]:
+    def _km_moments(self, dim: int) -> KMSummary:
         if not self.n_samples_:
             zero = np.zeros(dim)
-            return {k: zero for k in ("m1", "m2", "m4", "m6", "diffusion", "jump_rate", "jump_var")}
+            return KMSummary(*(zero,) * 7)
         m1, m2, m4, m6 = self._km_sum / max(self._km_t, 1e-300)
         jv, lam, s2 = jump_parameters(m2, m4, m6)
-        return {"m1": m1, "m2": m2, "m4": m4, "m6": m6, "diffusion": s2, "jump_rate": lam, "jump_var": jv}
+        return KMSummary(m1=m1, m2=m2, m4=m4, m6=m6, jump_var=jv, jump_rate=lam, diffusion=s2)
 
     def run(self, traj: Any) -> list[Belief]:
         """Stream a whole :class:`psychic.Trajectory` (from a fresh state); the beliefs per sample."""
-        from .kramers_moyal import check_trajectory
+        from .trajectory import check_trajectory
 
         traj = check_trajectory(traj, min_samples=2)
         self.reset()

@@ -12,6 +12,14 @@ A model gives, per axis and vectorised over rows (``x``, ``g`` of shape (n, D)):
   overshoot its goal at long horizons.
 - ``logpdf``, ``predict`` (MAP, the mixture's mode), ``sample``, and ``rollout`` (mean and
   variance over a horizon, jumps included in the moments), the input of the MPC.
+- ``to_casadi()``: the same terms as a ``casadi.Function`` (the MPC's operator dynamics), from
+  each model's symbolic twin of its terms; ``to_casadi(parametric=True)`` takes the coefficients
+  as a third input (``parameter_vector()``), so a controller built once follows a model whose
+  coefficients change every sample (the online belief's), as long as ``casadi_structure()``
+  is the same.
+
+A model writes only ``_terms`` (numpy) and ``_casadi_terms`` (the same formulas on CasADi
+symbols with the coefficients as a vector), ``parameter_vector`` and ``casadi_structure``.
 """
 
 from __future__ import annotations
@@ -25,9 +33,25 @@ from ._validation import as_array, as_choice, as_int, as_positive, check_fitted,
 from .density import log_mixture, mixture_mode, sample_mixture
 from .exceptions import SolverError, ValidationError
 
-__all__ = ["FORMS", "OperatorModel", "Rollout", "Transition", "load_model"]
+__all__ = ["CASADI_OUTPUTS", "FORMS", "OperatorModel", "Rollout", "Terms", "Transition"]
 
 FORMS = ("paper", "propagated")
+#: Output names of :meth:`OperatorModel.to_casadi`, in order; each of size D.
+CASADI_OUTPUTS = ("drift", "diffusion", "jump_rate", "jump_var", "jump_mean")
+
+
+class Terms(NamedTuple):
+    """The five jump-drift-diffusion terms at rows ``(x, g)``, each (n, D) (or CasADi (D,)).
+
+    ``drift`` mu (m/s), ``diffusion`` sigma² (m²/s), ``jump_rate`` lambda (1/s), ``jump_var``
+    sigma_b² (m²), ``jump_mean`` mu_b (m).
+    """
+
+    drift: Any
+    diffusion: Any
+    jump_rate: Any
+    jump_var: Any
+    jump_mean: Any
 
 
 class Transition(NamedTuple):
@@ -56,7 +80,8 @@ def _phi1(z: np.ndarray) -> np.ndarray:
 
 
 class OperatorModel(Estimator):
-    """Base class: subclasses implement ``_terms(x, g)`` and set ``n_features_in_``."""
+    """Base class: subclasses implement ``_terms``, ``_casadi_terms``, ``parameter_vector`` and
+    ``casadi_structure``, and have ``n_features_in_`` once fitted (or given)."""
 
     #: Variance floor (m²) for the zero-horizon limit and degenerate fits.
     var_floor = 1e-14
@@ -64,8 +89,20 @@ class OperatorModel(Estimator):
     linear_drift = False
 
     # ---------------------------------------------------------------- the terms
-    def _terms(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:  # pragma: no cover
-        """(drift, diffusion, jump_rate, jump_var, jump_mean), each (n, D)."""
+    def _terms(self, x: np.ndarray, g: np.ndarray) -> Terms:  # pragma: no cover - abstract
+        """The five terms at validated rows ``x``, ``g`` (n, D), each (n, D)."""
+        raise NotImplementedError
+
+    def _casadi_terms(self, x: Any, g: Any, p: Any) -> Terms:  # pragma: no cover - abstract
+        """The symbolic twin of :meth:`_terms`: CasADi ``x``, ``g`` (D,) and coefficients ``p`` (P,)."""
+        raise NotImplementedError
+
+    def parameter_vector(self) -> np.ndarray:  # pragma: no cover - abstract
+        """The model's coefficients (P,), the third input of ``to_casadi(parametric=True)``."""
+        raise NotImplementedError
+
+    def casadi_structure(self) -> tuple:  # pragma: no cover - abstract
+        """A hashable key: models with equal keys share one parametric CasADi function."""
         raise NotImplementedError
 
     def _check_xg(self, x: Any, g: Any, xname: str = "x") -> tuple[np.ndarray, np.ndarray]:
@@ -87,25 +124,79 @@ class OperatorModel(Estimator):
             raise ValidationError(f"g: expected {x.shape[0]} rows to match {xname}, got {g.shape[0]}")
         return x, g
 
+    def terms(self, x: Any, g: Any) -> Terms:
+        """All five terms at rows ``x``, ``g`` (n, D), each (n, D)."""
+        x, g = self._check_xg(x, g)
+        return Terms(*(np.broadcast_to(v, x.shape) for v in self._terms(x, g)))
+
     def drift(self, x: Any, g: Any) -> np.ndarray:
         """Drift mu(x, g) in m/s, (n, D)."""
-        return self._terms(*self._check_xg(x, g))[0]
+        return self._terms(*self._check_xg(x, g)).drift
 
     def diffusion(self, x: Any, g: Any) -> np.ndarray:
         """Diffusion sigma²(x, g) in m²/s, (n, D)."""
-        return self._terms(*self._check_xg(x, g))[1]
+        return self._terms(*self._check_xg(x, g)).diffusion
 
     def jump_rate(self, x: Any, g: Any) -> np.ndarray:
         """Jump rate lambda(x, g) in 1/s, (n, D)."""
-        return self._terms(*self._check_xg(x, g))[2]
+        return self._terms(*self._check_xg(x, g)).jump_rate
 
     def jump_var(self, x: Any, g: Any) -> np.ndarray:
         """Jump variance sigma_b²(x, g) in m², (n, D)."""
-        return self._terms(*self._check_xg(x, g))[3]
+        return self._terms(*self._check_xg(x, g)).jump_var
 
     def jump_mean(self, x: Any, g: Any) -> np.ndarray:
         """Jump mean mu_b(x, g) in m, (n, D)."""
-        return self._terms(*self._check_xg(x, g))[4]
+        return self._terms(*self._check_xg(x, g)).jump_mean
+
+    # ------------------------------------------------------------------ CasADi
+    def to_casadi(self, *, parametric: bool = False) -> Any:
+        """The terms as ``casadi.Function("operator", [x, g], [drift, diffusion, jump_rate,
+        jump_var, jump_mean])``, x, g and every output of size D.
+
+        With ``parametric=True``: ``casadi.Function("operator_p", [x, g, p], ...)`` where ``p``
+        holds the coefficients (``parameter_vector()``), so one function serves every model of
+        the same ``casadi_structure()``. Built from the model's own symbolic twin of its terms,
+        never by parsing its equations.
+        """
+        self._check_casadi()
+        import casadi as ca
+
+        d = self.n_features_in_
+        x, g = ca.SX.sym("x", d), ca.SX.sym("g", d)
+        pvec = self.parameter_vector()
+        if parametric:
+            p = ca.SX.sym("p", pvec.size)
+            inputs, names, fname = [x, g, p], ["x", "g", "p"], "operator_p"
+        else:
+            p = ca.DM(pvec)
+            inputs, names, fname = [x, g], ["x", "g"], "operator"
+        # `+ 0 * x` gives every output x's sparsity (constant terms would otherwise be structural).
+        terms = [ca.vec(ca.SX(t)) + 0 * x for t in self._casadi_terms(x, g, p)]
+        return ca.Function(fname, inputs, terms, names, list(CASADI_OUTPUTS))
+
+    def _check_casadi(self) -> None:
+        check_fitted(self, "n_features_in_")
+
+    def save_casadi(self, path: Any, *, parametric: bool = False, c_code: bool = False) -> Any:
+        """Save :meth:`to_casadi` as a ``.casadi`` file (and, with ``c_code``, ``<stem>.c``).
+
+        A ``.casadi`` file can hold generated native code when loaded: treat it as trusted input only.
+        """
+        import os
+        from pathlib import Path
+
+        f = self.to_casadi(parametric=parametric)
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        f.save(str(p))
+        if c_code:
+            import casadi as ca
+
+            gen = ca.CodeGenerator(p.stem + ".c")
+            gen.add(f)
+            gen.generate(str(p.parent) + os.sep)
+        return p
 
     def _drift_slope(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """d mu_k / d x_k per axis (axes are independent), by central differences."""
@@ -115,7 +206,7 @@ class OperatorModel(Estimator):
             xp, xm = x.copy(), x.copy()
             xp[:, k] += h[:, k]
             xm[:, k] -= h[:, k]
-            out[:, k] = (self._terms(xp, g)[0][:, k] - self._terms(xm, g)[0][:, k]) / (2 * h[:, k])
+            out[:, k] = (self._terms(xp, g).drift[:, k] - self._terms(xm, g).drift[:, k]) / (2 * h[:, k])
         return out
 
     # ------------------------------------------------------------ transitions
@@ -139,8 +230,7 @@ class OperatorModel(Estimator):
         h = tau / n_sub
         m = x_s.copy()
         v = np.zeros_like(x_s)
-        # log flow from step j's start to the end; filled backwards after the forward pass
-        slopes, lengths = [], []
+        lengths = []  # log flow of each sub-step, carried backwards below for the jumps
         for _ in range(n_sub):
             mu_j, s2_j = self._terms(m, g)[:2]
             j = self._drift_slope(m, g)
@@ -148,7 +238,6 @@ class OperatorModel(Estimator):
             with np.errstate(over="ignore", invalid="ignore"):
                 v = np.exp(2 * jh) * v + s2_j * h * _phi1(2 * jh)
                 m = m + mu_j * h * _phi1(jh)
-            slopes.append(j)
             lengths.append(jh)
         # Jumps arrive uniformly in [0, tau]: a jump in step j is carried by the flow of the
         # remaining steps. a1 = mean flow, a2 = mean squared flow.
@@ -163,7 +252,6 @@ class OperatorModel(Estimator):
                 after = after + jh
         a1 /= n_sub
         a2 /= n_sub
-        del slopes
         with np.errstate(over="ignore", invalid="ignore"):
             jump_var = np.maximum((jv + jm**2) * a2 - jm**2 * a1**2, 0.0)
         if not (np.all(np.isfinite(m)) and np.all(np.isfinite(v)) and np.all(np.isfinite(jump_var))):
@@ -228,21 +316,3 @@ class OperatorModel(Estimator):
                 f"n_steps: the model's drift diverges within {n_steps * dt:g} s; the rollout overflows"
             )
         return Rollout(np.arange(n_steps + 1) * dt, mean, var)
-
-
-def load_model(path: Any) -> OperatorModel:
-    """Load any saved operator model (SINDy, NLL or linear) by the kind its file declares."""
-    from ._persist import read_model
-
-    kind, _ = read_model(path, ("sindy", "nll", "linear"))
-    if kind == "sindy":
-        from .sindy import SindyOperator
-
-        return SindyOperator.load(path)
-    if kind == "nll":
-        from .nll import NLLOperator
-
-        return NLLOperator.load(path)
-    from .linear import LinearOperator
-
-    return LinearOperator.load(path)

@@ -32,9 +32,9 @@ from ._mixture import fit_jump_mixture, no_jump_fit
 from ._persist import read_model, require, write_model
 from ._validation import as_array, as_choice, as_int, check_fitted
 from .exceptions import InsufficientDataError, ModelFileError, ValidationError
-from .kramers_moyal import check_trajectory
-from .operator import OperatorModel
-from .trajectory import Trajectory
+from .kramers_moyal import jump_parameters
+from .operator import OperatorModel, Terms
+from .trajectory import Trajectory, check_trajectory
 
 __all__ = ["PolynomialTerms", "SindyOperator"]
 
@@ -71,11 +71,11 @@ class PolynomialTerms:
                 out = out + c * p * x ** (p - 1) * g**q
         return out
 
-    def casadi(self, x: Any, g: Any) -> Any:
+    def casadi(self, x: Any, g: Any, coef: Any) -> Any:
+        """The polynomial on CasADi ``x``, ``g`` with coefficients ``coef`` (J,), symbolic or numeric."""
         out = 0
-        for (p, q), c in zip(self.powers, self.coef, strict=True):
-            if c != 0.0:
-                out = out + float(c) * x ** int(p) * g ** int(q)
+        for j, (p, q) in enumerate(self.powers):
+            out = out + coef[j] * x ** int(p) * g ** int(q)
         return out
 
     def term_names(self) -> list[str]:
@@ -188,18 +188,18 @@ class SindyOperator(OperatorModel):
         self.min_samples = min_samples
 
     # ------------------------------------------------------------------ fit
-    def fit(self, traj: Trajectory, goal: Any) -> SindyOperator:
-        """Fit to ``traj`` conditioned on the goal track ``goal`` (T, D) in metres."""
+    def fit(self, traj: Trajectory, goal_track: Any) -> SindyOperator:
+        """Fit to ``traj`` conditioned on the goal track (T, D) in metres (the control input)."""
         degree = as_int("degree", self.degree, minimum=1)
         as_choice("jump_method", self.jump_method, ("mixture", "moments"))
         moment_degree = as_int("moment_degree", self.moment_degree, minimum=0)
         traj = check_trajectory(traj, min_samples=as_int("min_samples", self.min_samples, minimum=5))
-        goal = as_array("goal", goal, ndim=(1, 2))
+        goal = as_array("goal_track", goal_track, ndim=(1, 2))
         if goal.ndim == 1:
             goal = np.broadcast_to(goal, traj.x.shape)
         if goal.shape != traj.x.shape:
             raise ValidationError(
-                f"goal: expected shape {traj.x.shape} (one goal per sample), got {goal.shape}"
+                f"goal_track: expected shape {traj.x.shape} (one goal per sample), got {goal.shape}"
             )
         ssr = {"alpha": 1e-6, "criteria": "coefficient_value", "normalize_columns": True}
         if self.ssr is not None:
@@ -255,6 +255,36 @@ class SindyOperator(OperatorModel):
         self.n_features_in_ = dim
         return self
 
+    @classmethod
+    def from_coefficients(
+        cls,
+        powers: np.ndarray,
+        drift: np.ndarray,
+        diffusion: np.ndarray,
+        jump_rate: np.ndarray,
+        jump_var: np.ndarray,
+        *,
+        axes: tuple[str, ...],
+        degree: int,
+    ) -> SindyOperator:
+        """A fitted model from given coefficients (the online stream's snapshot; trusted input).
+
+        ``powers`` (p, 2) exponents of ``(x, g)``, ``drift`` (D, p) coefficients (m/s),
+        ``diffusion``, ``jump_rate``, ``jump_var`` (D,) constants (m²/s, 1/s, m²).
+        """
+        obj = cls(degree=degree)
+        const = np.zeros((1, 2), dtype=int)
+        names = [(ax, f"g_{ax}") for ax in axes]
+        obj.drift_ = [PolynomialTerms(powers, c, n) for c, n in zip(drift, names, strict=True)]
+        obj.diffusion_terms_, obj.jump_rate_terms_, obj.jump_var_terms_ = (
+            [PolynomialTerms(const, [v], n) for v, n in zip(vals, names, strict=True)]
+            for vals in (np.maximum(diffusion, cls.var_floor), jump_rate, jump_var)
+        )
+        obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
+        obj.axes_ = tuple(axes)
+        obj.n_features_in_ = len(axes)
+        return obj
+
     @staticmethod
     def _fit_moment(x, t, y, u, degree, ssr, names) -> PolynomialTerms:
         if degree == 0:
@@ -262,18 +292,17 @@ class SindyOperator(OperatorModel):
         return _fit_sindy(x, t, y, u, degree, ssr, names)
 
     # ------------------------------------------------------------ the terms
-    def _moment_terms(self, x: np.ndarray, g: np.ndarray, k: int) -> tuple[np.ndarray, ...]:
-        """Eq 8–9 pointwise from the cumulant-rate fits, every division guarded."""
-        k2 = np.maximum(self.k2_terms_[k](x, g), self.var_floor)
-        k4 = self.k4_terms_[k](x, g)
-        k6 = self.k6_terms_[k](x, g)
-        ok = (k4 > 0) & (k6 > 0)
-        jv = np.where(ok, k6 / (5.0 * np.where(ok, k4, 1.0)), 0.0)
-        lam = np.where(jv > 0, k4 / (3.0 * np.where(jv > 0, jv, 1.0) ** 2), 0.0)
-        s2 = np.maximum(k2 - lam * jv, self.var_floor)
+    def _moment_terms(self, x: Any, g: Any, k: int, coef: Any = None, backend: str = "numpy") -> tuple:
+        """Eq 8–9 pointwise from the cumulant-rate fits (``jump_parameters``, every division guarded)."""
+        k2t, k4t, k6t = self.k2_terms_[k], self.k4_terms_[k], self.k6_terms_[k]
+        if coef is None:
+            k2, k4, k6 = k2t(x, g), k4t(x, g), k6t(x, g)
+        else:
+            k2, k4, k6 = (t.casadi(x, g, c) for t, c in zip((k2t, k4t, k6t), coef, strict=True))
+        jv, lam, s2 = jump_parameters(k2, k4, k6, floor=self.var_floor, backend=backend)
         return s2, lam, jv
 
-    def _terms(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _terms(self, x: np.ndarray, g: np.ndarray) -> Terms:
         check_fitted(self, "drift_")
         mu = np.column_stack([self.drift_[k](x[:, k], g[:, k]) for k in range(x.shape[1])])
         if self.jump_method == "mixture" and self.diffusion_terms_ is not None:
@@ -286,7 +315,7 @@ class SindyOperator(OperatorModel):
         s2 = np.broadcast_to(s2, mu.shape)
         lam = np.broadcast_to(lam, mu.shape)
         jv = np.broadcast_to(jv, mu.shape)
-        return mu, s2, lam, jv, np.zeros_like(mu)
+        return Terms(mu, s2, lam, jv, np.zeros_like(mu))
 
     def _drift_slope(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         return np.column_stack([self.drift_[k].derivative_x(x[:, k], g[:, k]) for k in range(x.shape[1])])
@@ -308,55 +337,57 @@ class SindyOperator(OperatorModel):
         return lines
 
     # --------------------------------------------------------------- CasADi
-    def to_casadi(self) -> Any:
-        """``casadi.Function("operator", [x, g], [drift, diffusion, jump_rate, jump_var])``.
-
-        Built from each term's powers and coefficients; x, g and every output have size D.
-        """
+    def _term_lists(self) -> list[tuple[str, list[PolynomialTerms]]]:
+        """The fitted per-axis polynomials, in the order of :meth:`parameter_vector`."""
         check_fitted(self, "drift_")
+        names = ("drift", "diffusion", "jump_rate", "jump_var", "k2", "k4", "k6")
+        lists = (
+            self.drift_,
+            self.diffusion_terms_,
+            self.jump_rate_terms_,
+            self.jump_var_terms_,
+            self.k2_terms_,
+            self.k4_terms_,
+            self.k6_terms_,
+        )
+        return [(n, terms) for n, terms in zip(names, lists, strict=True) if terms is not None]
+
+    def parameter_vector(self) -> np.ndarray:
+        """Every coefficient of every term's polynomial (zeros included), per term and axis."""
+        return np.concatenate([t.coef for _, terms in self._term_lists() for t in terms])
+
+    def casadi_structure(self) -> tuple:
+        return (
+            "sindy",
+            self.n_features_in_,
+            tuple((n, tuple(t.powers.tobytes() for t in terms)) for n, terms in self._term_lists()),
+        )
+
+    def _casadi_terms(self, x: Any, g: Any, p: Any) -> Terms:
         import casadi as ca
 
         d = self.n_features_in_
-        x = ca.SX.sym("x", d)
-        g = ca.SX.sym("g", d)
-        mu, s2, lam, jv = [], [], [], []
-        for k in range(d):
-            mu.append(self.drift_[k].casadi(x[k], g[k]) + 0 * x[k])
-            if self.diffusion_terms_ is not None:
-                s2.append(self.diffusion_terms_[k].casadi(x[k], g[k]) + 0 * x[k])
-                lam.append(self.jump_rate_terms_[k].casadi(x[k], g[k]) + 0 * x[k])
-                jv.append(self.jump_var_terms_[k].casadi(x[k], g[k]) + 0 * x[k])
-            else:
-                k2 = ca.fmax(self.k2_terms_[k].casadi(x[k], g[k]) + 0 * x[k], self.var_floor)
-                k4 = self.k4_terms_[k].casadi(x[k], g[k]) + 0 * x[k]
-                k6 = self.k6_terms_[k].casadi(x[k], g[k]) + 0 * x[k]
-                ok = ca.logic_and(k4 > 0, k6 > 0)
-                v = ca.if_else(ok, k6 / (5.0 * ca.if_else(ok, k4, 1.0)), 0.0)
-                rate = ca.if_else(v > 0, k4 / (3.0 * ca.if_else(v > 0, v, 1.0) ** 2), 0.0)
-                s2.append(ca.fmax(k2 - rate * v, self.var_floor))
-                lam.append(rate)
-                jv.append(v)
-        return ca.Function(
-            "operator",
-            [x, g],
-            [ca.vertcat(*mu), ca.vertcat(*s2), ca.vertcat(*lam), ca.vertcat(*jv)],
-            ["x", "g"],
-            ["drift", "diffusion", "jump_rate", "jump_var"],
-        )
-
-    def save_casadi(self, path: str | os.PathLike[str], *, c_code: bool = False) -> Path:
-        """Save :meth:`to_casadi` as a ``.casadi`` file (and, with ``c_code``, ``<stem>.c``)."""
-        f = self.to_casadi()
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        f.save(str(p))
-        if c_code:
-            import casadi as ca
-
-            gen = ca.CodeGenerator(p.stem + ".c")
-            gen.add(f)
-            gen.generate(str(p.parent) + os.sep)
-        return p
+        coef: dict[str, list[Any]] = {}
+        offset = 0
+        for name, terms in self._term_lists():
+            coef[name] = []
+            for t in terms:
+                coef[name].append(p[offset : offset + t.coef.size])
+                offset += t.coef.size
+        mu = [self.drift_[k].casadi(x[k], g[k], coef["drift"][k]) for k in range(d)]
+        if self.diffusion_terms_ is not None:
+            parts = [
+                [getattr(self, f"{n}_terms_")[k].casadi(x[k], g[k], coef[n][k]) for k in range(d)]
+                for n in ("diffusion", "jump_rate", "jump_var")
+            ]
+        else:
+            rows = [
+                self._moment_terms(x[k], g[k], k, [coef[n][k] for n in ("k2", "k4", "k6")], "casadi")
+                for k in range(d)
+            ]
+            parts = [[r[i] for r in rows] for i in range(3)]
+        s2, lam, jv = (ca.vertcat(*v) for v in parts)
+        return Terms(ca.vertcat(*mu), s2, lam, jv, ca.SX.zeros(d))
 
     # ---------------------------------------------------------- persistence
     def _model_dict(self) -> dict[str, Any]:

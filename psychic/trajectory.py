@@ -12,13 +12,25 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_array, as_time
-from .exceptions import ValidationError
+from .exceptions import InsufficientDataError, ValidationError
 
-__all__ = ["Trajectory", "load_trajectory", "nearest_goal_index", "save_trajectory"]
+__all__ = [
+    "Trajectory",
+    "check_trajectory",
+    "default_axes",
+    "load_trajectory",
+    "nearest_goal_index",
+    "save_trajectory",
+]
 
 _DEFAULT_AXES = ("x", "y", "z")
 _SIDECAR_SCHEMA = "psychic.trajectory-sidecar/1"
 _FORMATS = (".csv", ".parquet", ".npz")
+
+
+def default_axes(n_axes: int) -> tuple[str, ...]:
+    """Axis names of a record without names: x, y, z for up to three axes, else x0, x1, ..."""
+    return _DEFAULT_AXES[:n_axes] if n_axes <= 3 else tuple(f"x{i}" for i in range(n_axes))
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -74,7 +86,7 @@ class Trajectory:
             if goals.shape[0] == 0:
                 goals = None
         if self.axes is None:
-            axes = _DEFAULT_AXES[:d] if d <= 3 else tuple(f"x{i}" for i in range(d))
+            axes = default_axes(d)
         else:
             axes = tuple(str(a) for a in self.axes)
             if len(axes) != d or len(set(axes)) != d:
@@ -302,3 +314,17 @@ def load_trajectory(
         meta=header.get("meta") or {},
         axes=tuple(axes) if axes else None,
     )
+
+
+def check_trajectory(traj: object, *, min_samples: int, name: str = "traj") -> Trajectory:
+    """``traj`` itself when it is a :class:`Trajectory` of at least ``min_samples`` samples."""
+    if not isinstance(traj, Trajectory):
+        raise ValidationError(
+            f"{name}: expected a psychic.Trajectory, got {type(traj).__name__} "
+            "(build one with Trajectory(t, x))"
+        )
+    if traj.n_samples < min_samples:
+        raise InsufficientDataError(
+            f"{name}: needs at least {min_samples} samples for this estimate, got {traj.n_samples}"
+        )
+    return traj
