@@ -23,9 +23,9 @@ from .goals import GOAL_MODES, GoalTracker, settledness
 from .jumps import JumpDetector, QRatio, q_ratio
 from .kramers_moyal import KMSummary, KramersMoyal, jump_parameters
 from .linear import JumpDiffusionParams, LinearOperator
+from .loading import load_model
 from .nll import NLLOperator
 from .online import Belief, OnlineInference
-from .loading import load_model
 from .operator import OperatorModel, Rollout, Terms, Transition
 from .reachability import Coverage, ReachSet, coverage, reachability, reachability_naive
 from .sindy import SindyOperator
@@ -50,8 +50,8 @@ __all__ = [
     "GoalTracker",
     "GroundTruth",
     "InsufficientDataError",
-    "JumpDiffusionParams",
     "JumpDetector",
+    "JumpDiffusionParams",
     "KMSummary",
     "KramersMoyal",
     "LinearOperator",
@@ -68,8 +68,8 @@ __all__ = [
     "SimulationError",
     "SindyOperator",
     "SolverError",
-    "Terms",
     "StudyResult",
+    "Terms",
     "Trajectory",
     "Transition",
     "ValidationError",

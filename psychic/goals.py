@@ -39,8 +39,7 @@ from scipy.special import chdtri, erf
 from ._base import Estimator
 from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
-from .trajectory import check_trajectory
-from .trajectory import Trajectory, nearest_goal_index
+from .trajectory import Trajectory, check_trajectory, nearest_goal_index
 
 __all__ = [
     "DEFAULT_XI",

@@ -43,8 +43,7 @@ from ._mixture import jump_posterior
 from ._validation import as_fraction, as_int, as_positive, check_fitted
 from .exceptions import ValidationError
 from .kramers_moyal import KramersMoyal
-from .trajectory import check_trajectory
-from .trajectory import Trajectory
+from .trajectory import Trajectory, check_trajectory
 
 __all__ = ["JumpDetector", "QRatio", "q_ratio"]
 

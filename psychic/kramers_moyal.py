@@ -46,7 +46,7 @@ from ._base import Estimator
 from ._mixture import fit_jump_mixture, fit_local_mixture, no_jump_fit
 from ._validation import as_choice, as_int, as_positive, check_fitted
 from ._windows import window_bounds, window_sum
-from .exceptions import InsufficientDataError, ValidationError
+from .exceptions import ValidationError
 from .trajectory import Trajectory, check_trajectory
 
 __all__ = ["KMSummary", "KramersMoyal", "jump_parameters"]

@@ -38,10 +38,9 @@ from ._persist import read_model, require, write_model
 from ._validation import as_array, as_fraction, as_int, as_positive, check_fitted
 from .density import log_mixture, n_terms
 from .exceptions import InsufficientDataError, ModelFileError, SolverError, ValidationError
-from .trajectory import check_trajectory
 from .linear import PARAM_NAMES, JumpDiffusionParams, LinearOperator
 from .operator import OperatorModel, Terms
-from .trajectory import Trajectory, nearest_goal_index
+from .trajectory import Trajectory, check_trajectory, nearest_goal_index
 
 __all__ = ["NLLOperator"]
 
