@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import inspect
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 
 class Estimator:
@@ -36,3 +36,17 @@ class Estimator:
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({args})"
+
+
+@runtime_checkable
+class Streaming(Protocol):
+    """The streaming protocol: ``reset()`` forgets the stream, ``update(t, x)`` takes one sample
+    ``x`` (D,) (m) at time ``t`` (s) and returns the estimate after it.
+
+    :class:`psychic.OnlineInference`, :class:`psychic.BayesianGoalFilter` and
+    :class:`psychic.goals.SettledScore` follow it.
+    """
+
+    def reset(self) -> None: ...
+
+    def update(self, t: float, x: Any) -> Any: ...

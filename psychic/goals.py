@@ -45,6 +45,7 @@ __all__ = [
     "DEFAULT_XI",
     "GOAL_MODES",
     "GoalTracker",
+    "Settled",
     "SettledScore",
     "SortedWindow",
     "goal_features",
@@ -167,24 +168,41 @@ class SortedWindow:
         return min(left, right)
 
 
+class Settled(NamedTuple):
+    """One streaming settledness reading: ``score`` the combined ``S_settled`` (1 = at rest),
+    ``axes`` (D,) the per-axis scores, ``direction`` (D,) the unit motion direction and
+    ``velocity`` (D,) the window's mean velocity (m/s)."""
+
+    score: float
+    axes: np.ndarray
+    direction: np.ndarray
+    velocity: np.ndarray
+
+
 class SettledScore:
     """Causal, constant-cost settledness: the streaming form of :func:`settledness`.
 
-    Keeps the velocity sums of the last ``window`` seconds and a sorted history of the last
-    ``history`` calm SNR values (their median and MAD), so each :meth:`update` costs
-    O(history) at most, independent of the stream's length. Returns the combined ``S_settled``,
-    the per-axis scores (D,) and the unit motion direction (the window's mean velocity).
+    The streaming protocol of :class:`psychic.OnlineInference`: ``reset()`` and
+    ``update(t, x) -> Settled`` with the hand position ``x`` (D,) at time ``t`` (s). Keeps the
+    velocity sums of the last ``window`` seconds and a sorted history of the last ``history``
+    calm SNR values (their median and MAD), so each update costs O(history) at most,
+    independent of the stream's length. The first sample reads as settled.
     """
 
     def __init__(self, n_axes: int, window: float = 0.5, mad_floor: float = 0.05, history: int = 400):
-        self.window, self.mad_floor, self.history = window, mad_floor, history
-        self._steps: deque[tuple[float, np.ndarray]] = deque()
-        self._sum = np.zeros(n_axes)
-        self.velocity = np.zeros(n_axes)
-        self._sum2 = np.zeros(n_axes)
+        self.n_axes, self.window, self.mad_floor, self.history = n_axes, window, mad_floor, history
         self._null_d = float(np.sqrt(chdtri(n_axes, 0.05)))
-        self._calm = SortedWindow(history)  # calm SNR values, combined
-        self._calm_axes = [SortedWindow(history) for _ in range(n_axes)]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream."""
+        d = self.n_axes
+        self._steps: deque[tuple[float, np.ndarray]] = deque()
+        self._sum = np.zeros(d)
+        self._sum2 = np.zeros(d)
+        self._calm = SortedWindow(self.history)  # calm SNR values, combined
+        self._calm_axes = [SortedWindow(self.history) for _ in range(d)]
+        self._last: tuple[float, np.ndarray] | None = None
 
     def _mad(self, store: SortedWindow, fallback: float) -> float:
         if len(store) < 5:
@@ -192,13 +210,18 @@ class SettledScore:
         med, mad = store.median_mad()
         return max(mad, self.mad_floor * max(med, 1e-12), 1e-12)
 
-    def update(self, t_end: float, v: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """Add the step ending at ``t_end`` with velocity ``v`` (D,)."""
-        self._steps.append((t_end, v))
+    def update(self, t: float, x: np.ndarray) -> Settled:
+        """Add the hand position ``x`` (D,) (m) at time ``t`` (s), after the previous sample."""
+        last, self._last = self._last, (t, x)
+        if last is None:
+            zero = np.zeros(self.n_axes)
+            return Settled(1.0, np.ones(self.n_axes), zero, zero)
+        v = (x - last[1]) / (t - last[0])
+        self._steps.append((t, v))
         self._sum += v
         self._sum2 += v * v
         # Same window as window_bounds(..., "causal", min_count=3): within `window`, at least 3.
-        while len(self._steps) > 3 and self._steps[0][0] <= t_end - self.window + 1e-9:
+        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window + 1e-9:
             _, old = self._steps.popleft()
             self._sum -= old
             self._sum2 -= old * old
@@ -220,8 +243,7 @@ class SettledScore:
             s_axes[k] = _s_settled_scalar(rk, null1, self._mad(store, rk))
         speed = math.sqrt(float(mean @ mean))
         v_dir = mean / speed if speed > 0 else np.zeros_like(mean)
-        self.velocity = mean  # the window's mean velocity (m/s), read by the online belief
-        return s, s_axes, v_dir
+        return Settled(s, s_axes, v_dir, mean)
 
 
 def _s_settled_scalar(r: float, null95: float, mad: float) -> float:

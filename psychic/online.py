@@ -317,7 +317,8 @@ class OnlineInference:
         if self._x is None:
             self._start(t, x)
             self._t, self._x = t, x
-            return self._belief(t, x, np.zeros(x.shape[0], dtype=bool), False, 1.0, np.ones(x.shape[0]))
+            s, s_axes, _, self._velocity = self._settle.update(t, x)
+            return self._belief(t, x, np.zeros(x.shape[0], dtype=bool), False, s, s_axes)
         if x.shape != self._x.shape:
             raise ValidationError(f"x: expected shape {self._x.shape} like the first sample, got {x.shape}")
         dt = t - self._t
@@ -334,7 +335,7 @@ class OnlineInference:
         jump, sync = self._detect(e, dt)
         self._recent.append(np.where(jump, local, d / dt))
         self._update_km(t, d, e, dt, jump)
-        s, s_axes, v_dir = self._settle.update(t, d / dt)
+        s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
         leap = float(np.linalg.norm(self._jump_sizes[jump])) if jump.any() else 0.0
         self._g = goal_step(self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt)
         self._goal, self._index = self._strategy(x, self._g)
@@ -508,7 +509,7 @@ class OnlineInference:
             synchronous=bool(sync),
             settled=float(s),
             settled_axes=np.asarray(s_axes, dtype=float).copy(),
-            velocity=self._settle.velocity.copy(),
+            velocity=self._velocity.copy(),
             dynamic_goal=self._g.copy(),
             km=self._km_moments(dim),
             model=model,
