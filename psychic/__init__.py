@@ -19,7 +19,7 @@ from .exceptions import (
 )
 from .goal_dynamics import GoalDynamicsFit, fit_goal_dynamics
 from .goal_metrics import BayesianGoalFilter, BayesianGoalPosterior, GoalMetrics, goal_metrics
-from .goals import GOAL_MODES, GoalTracker, settledness
+from .goals import GOAL_MODES, GoalTracker
 from .jumps import JumpDetector, QRatio, q_ratio
 from .kramers_moyal import KMSummary, KramersMoyal, jump_parameters
 from .linear import JumpDiffusionParams, LinearOperator
@@ -28,6 +28,7 @@ from .nll import NLLOperator
 from .online import Belief, OnlineInference
 from .operator import OperatorModel, Rollout, Terms, Transition
 from .reachability import Coverage, ReachSet, coverage, reachability, reachability_naive
+from .settle import settledness
 from .sindy import SindyOperator
 from .study import StudyResult, make_cohort, run_study
 from .synthetic import SCENARIOS, GroundTruth, Simulated, default_goals, simulate_operator

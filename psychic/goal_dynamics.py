@@ -14,7 +14,7 @@ import numpy as np
 
 from ._validation import as_array
 from .exceptions import InsufficientDataError, ValidationError
-from .goals import DEFAULT_XI, _inputs, _integrate, goal_features
+from .goals import DEFAULT_XI, goal_features, goal_inputs, integrate_goal
 from .trajectory import check_trajectory
 
 __all__ = ["GoalDynamicsFit", "fit_goal_dynamics"]
@@ -76,7 +76,7 @@ def fit_goal_dynamics(
             ref = as_array(name, item[1], shape=traj.x.shape)
             det = JumpDetector().fit(traj)
             size = det.jump_size_
-            out.append((_inputs(traj, window, det.jumps_, size), ref))
+            out.append((goal_inputs(traj, window, det.jumps_, size), ref))
         if not out:
             raise InsufficientDataError(f"{name}: no records")
         return out
@@ -93,7 +93,7 @@ def fit_goal_dynamics(
     for _ in range(n_iter):
         feats, targets = [], []
         for inp, ref in train_in:
-            g = _integrate(inp, np.maximum(xi, 0.0), proximity)
+            g = integrate_goal(inp, np.maximum(xi, 0.0), proximity)
             for i in range(inp.dt.shape[0]):
                 s_i, x_i = inp.settled[i + 1], inp.x[i + 1]
                 f = goal_features(g[i], x_i, inp.direction[i], s_i, inp.leap[i], inp.goals, proximity)
@@ -113,7 +113,7 @@ def fit_goal_dynamics(
     def rss(w: np.ndarray) -> tuple[float, int]:
         total, n = 0.0, 0
         for inp, ref in test_in:
-            g = _integrate(inp, w, proximity)
+            g = integrate_goal(inp, w, proximity)
             total += float(np.sum((g[1:] - ref[1:]) ** 2))
             n += inp.dt.shape[0]
         return total, n

@@ -1,10 +1,6 @@
 """Goal detection and discovery (paper eq 11–13): nearest goal, goal-det and goal-disc.
 
-Settledness (eq 11–12). Over a causal window of ``window`` seconds the drift signal-to-noise
-ratio ``R = |mean(v)| / std(v)`` of the hand velocity ``v`` is large while the hand travels and
-small while it lingers. With a robust centre and spread (median and MAD, the MAD floored) of the
-steps that look settled, ``S_settled = (1 + erf((c - R) / (sqrt(2) MAD))) / 2`` where ``c`` is the
-pure-diffusion null's 95th percentile of ``R`` plus two MADs; ``S_move = 1 - S_settled``.
+Settledness ``S_settled`` (eq 11–12) comes from :mod:`psychic.settle`; ``S_move = 1 - S_settled``;
 ``S_jump`` is the jump detector's flag.
 
 The dynamic goal (eq 13), integrated at the sample rate from ``g_0 = X_0``::
@@ -21,238 +17,52 @@ nearest to the hand (the baseline); ``"det"`` the known goal nearest to the dyna
 ``"disc"`` the dynamic goal itself, labelled with a known goal within ``match_radius`` and
 ``-1`` (discovered) otherwise.
 
-:func:`goal_step` and :class:`SettledScore` are the per-sample core that the offline
+:func:`goal_step` and :class:`psychic.settle.SettledScore` are the per-sample core that the offline
 :class:`GoalTracker` and the streaming :class:`psychic.OnlineInference` share.
 :func:`psychic.goal_dynamics.fit_goal_dynamics` fits the xi by SINDy (paper Table II).
 """
 
 from __future__ import annotations
 
-import bisect
-import math
-from collections import deque
 from typing import Any, NamedTuple
 
 import numpy as np
-from scipy.special import chdtri, erf
 
 from ._base import Estimator
 from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
+from .settle import settledness
 from .trajectory import Trajectory, check_trajectory, nearest_goal_index
 
 __all__ = [
     "DEFAULT_XI",
     "GOAL_MODES",
+    "GoalInputs",
     "GoalTracker",
-    "Settled",
-    "SettledScore",
-    "SortedWindow",
+    "check_xi",
     "goal_features",
+    "goal_inputs",
+    "goal_label",
     "goal_step",
-    "settledness",
+    "goal_weights",
+    "integrate_goal",
 ]
 
 GOAL_MODES = ("nn", "det", "disc")
 DEFAULT_XI = (8.0, 8.0, 8.0, 8.0)  # equal weights; the common value chosen on validation seeds (README)
-_MAD = 1.482602218505602
-_NULL95_1D = float(np.sqrt(chdtri(1, 0.05)))
 
 
-def _check_xi(xi: Any) -> np.ndarray:
+def check_xi(xi: Any) -> np.ndarray:
+    """The four eq-13 weights as a validated (4,) array."""
     xi = as_array("xi", xi, shape=(4,))
     if np.any(xi < 0):
         raise ValidationError(f"xi: expected four non-negative weights, got {xi.tolist()}")
     return xi
 
 
-# ----------------------------------------------------------------------------- settledness
-def _snr(mean: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Drift signal-to-noise ratios: combined over axes (...,) and per axis (..., D)."""
-    speed = np.linalg.norm(mean, axis=-1)
-    spread = np.sqrt(var.sum(axis=-1) / var.shape[-1])
-    tiny = 1e-12 + 1e-9 * np.max(spread, initial=0.0)
-    per_axis = np.abs(mean) / (np.sqrt(var) + tiny)
-    return speed / (spread + tiny), per_axis
-
-
-def _robust(ref: np.ndarray, mad_floor: float) -> tuple[float, float]:
-    med = float(np.median(ref))
-    mad = _MAD * float(np.median(np.abs(ref - med)))
-    return med, max(mad, mad_floor * max(med, 1e-12), 1e-12)
-
-
-def _s_settled(r: Any, null95: Any, mad: Any) -> np.ndarray:
-    """Eq 12 with its centre at the null's 95th percentile plus two MADs (module docstring)."""
-    centre = np.asarray(null95) + 2.0 * np.asarray(mad)
-    return 0.5 * (1.0 + erf((centre - np.asarray(r)) / (np.sqrt(2.0) * np.asarray(mad))))
-
-
-def settledness(
-    traj: Trajectory, window: float = 0.5, mad_floor: float = 0.05, *, per_axis: bool = False
-) -> np.ndarray:
-    """``S_settled`` (T,) in [0, 1] (or (T, D) per axis) from the windowed drift SNR (eq 11–12).
-
-    The robust centre and spread are those of the steps that look settled under a
-    pure-diffusion null (``R`` below its null 95th percentile ``sqrt(chi2_D(0.95) / n_window)``)
-    over the whole record, so a record that is mostly dwelling does not put half of its
-    dwelling below ``S_settled = 0.5``; with fewer than five such steps, of all steps.
-    """
-    from ._windows import window_bounds, window_sum
-
-    v = traj.increments / traj.dt[:, None]
-    a, b = window_bounds(traj.t[1:], window, "causal", min_count=3)
-    n_w = (b - a)[:, None].astype(float)
-    mean = window_sum(v, a, b) / n_w
-    var = np.maximum(window_sum(v**2, a, b) / n_w - mean**2, 0.0)
-    r, r_axes = _snr(mean, var)
-    if per_axis:
-        null95 = _NULL95_1D / np.sqrt(n_w)
-        out = np.empty_like(r_axes)
-        for k in range(r_axes.shape[1]):
-            calm = r_axes[:, k] <= null95[:, 0]
-            _, mad = _robust(r_axes[calm, k] if calm.sum() >= 5 else r_axes[:, k], mad_floor)
-            out[:, k] = _s_settled(r_axes[:, k], float(np.median(null95)), mad)
-        return np.vstack([out[:1], out])
-    null95 = np.sqrt(chdtri(traj.n_axes, 0.05) / n_w[:, 0])
-    calm = r <= null95
-    _, mad = _robust(r[calm] if calm.sum() >= 5 else r, mad_floor)
-    s = _s_settled(r, float(np.median(null95)), mad)
-    return np.concatenate([[s[0]], s])  # sample 0 inherits the first step's value
-
-
-class SortedWindow:
-    """The last ``size`` values kept sorted: median, MAD and tail counts by bisection.
-
-    Each :meth:`push` is O(size) at most (a list insertion), independent of how many values
-    have passed through; the streaming jump detector and :class:`SettledScore` use it.
-    """
-
-    __slots__ = ("_robust", "order", "size", "srt")
-
-    def __init__(self, size: int) -> None:
-        self.size = size
-        self.order: deque[float] = deque()
-        self.srt: list[float] = []
-        self._robust: tuple[float, float] | None = None
-
-    def __len__(self) -> int:
-        return len(self.srt)
-
-    def push(self, v: float) -> None:
-        self.order.append(v)
-        bisect.insort(self.srt, v)
-        if len(self.order) > self.size:
-            self.srt.pop(bisect.bisect_left(self.srt, self.order.popleft()))
-        self._robust = None
-
-    def median_mad(self) -> tuple[float, float]:
-        """Median and normal-consistent MAD (``1.4826 median|v - median|``) of the window."""
-        if self._robust is None:
-            self._robust = self._median_mad()
-        return self._robust
-
-    def _median_mad(self) -> tuple[float, float]:
-        a = np.asarray(self.srt)
-        n = a.size
-        med = 0.5 * (a[(n - 1) // 2] + a[n // 2])
-        dev = np.abs(a - med)
-        lo, hi = (n - 1) // 2, n // 2
-        part = np.partition(dev, (lo, hi))
-        return float(med), _MAD * 0.5 * float(part[lo] + part[hi])
-
-    def tail_count(self, v: float) -> int:
-        """Window values at least as extreme as ``v`` on its side (``v`` itself included)."""
-        left = bisect.bisect_right(self.srt, v)
-        right = len(self.srt) - bisect.bisect_left(self.srt, v)
-        return min(left, right)
-
-
-class Settled(NamedTuple):
-    """One streaming settledness reading: ``score`` the combined ``S_settled`` (1 = at rest),
-    ``axes`` (D,) the per-axis scores, ``direction`` (D,) the unit motion direction and
-    ``velocity`` (D,) the window's mean velocity (m/s)."""
-
-    score: float
-    axes: np.ndarray
-    direction: np.ndarray
-    velocity: np.ndarray
-
-
-class SettledScore:
-    """Causal, constant-cost settledness: the streaming form of :func:`settledness`.
-
-    The streaming protocol of :class:`psychic.OnlineInference`: ``reset()`` and
-    ``update(t, x) -> Settled`` with the hand position ``x`` (D,) at time ``t`` (s). Keeps the
-    velocity sums of the last ``window`` seconds and a sorted history of the last ``history``
-    calm SNR values (their median and MAD), so each update costs O(history) at most,
-    independent of the stream's length. The first sample reads as settled.
-    """
-
-    def __init__(self, n_axes: int, window: float = 0.5, mad_floor: float = 0.05, history: int = 400):
-        self.n_axes, self.window, self.mad_floor, self.history = n_axes, window, mad_floor, history
-        self._null_d = float(np.sqrt(chdtri(n_axes, 0.05)))
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the stream."""
-        d = self.n_axes
-        self._steps: deque[tuple[float, np.ndarray]] = deque()
-        self._sum = np.zeros(d)
-        self._sum2 = np.zeros(d)
-        self._calm = SortedWindow(self.history)  # calm SNR values, combined
-        self._calm_axes = [SortedWindow(self.history) for _ in range(d)]
-        self._last: tuple[float, np.ndarray] | None = None
-
-    def _mad(self, store: SortedWindow, fallback: float) -> float:
-        if len(store) < 5:
-            return max(self.mad_floor * max(fallback, 1e-12), 1e-12)
-        med, mad = store.median_mad()
-        return max(mad, self.mad_floor * max(med, 1e-12), 1e-12)
-
-    def update(self, t: float, x: np.ndarray) -> Settled:
-        """Add the hand position ``x`` (D,) (m) at time ``t`` (s), after the previous sample."""
-        last, self._last = self._last, (t, x)
-        if last is None:
-            zero = np.zeros(self.n_axes)
-            return Settled(1.0, np.ones(self.n_axes), zero, zero)
-        v = (x - last[1]) / (t - last[0])
-        self._steps.append((t, v))
-        self._sum += v
-        self._sum2 += v * v
-        # Same window as window_bounds(..., "causal", min_count=3): within `window`, at least 3.
-        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window + 1e-9:
-            _, old = self._steps.popleft()
-            self._sum -= old
-            self._sum2 -= old * old
-        n = len(self._steps)
-        mean = self._sum / n
-        var = np.maximum(self._sum2 / n - mean**2, 0.0)
-        r, r_axes = _snr(mean, var)
-        r = float(r)
-        root_n = math.sqrt(n)
-        null95 = self._null_d / root_n
-        if r <= null95:
-            self._calm.push(r)
-        s = _s_settled_scalar(r, null95, self._mad(self._calm, r))
-        null1 = _NULL95_1D / root_n
-        s_axes = np.empty_like(r_axes)
-        for k, (store, rk) in enumerate(zip(self._calm_axes, r_axes.tolist(), strict=True)):
-            if rk <= null1:
-                store.push(rk)
-            s_axes[k] = _s_settled_scalar(rk, null1, self._mad(store, rk))
-        speed = math.sqrt(float(mean @ mean))
-        v_dir = mean / speed if speed > 0 else np.zeros_like(mean)
-        return Settled(s, s_axes, v_dir, mean)
-
-
-def _s_settled_scalar(r: float, null95: float, mad: float) -> float:
-    """:func:`_s_settled` for one value, in Python floats."""
-    return 0.5 * (1.0 + math.erf((null95 + 2.0 * mad - r) / (math.sqrt(2.0) * mad)))
-
-
 # ----------------------------------------------------------------------------- eq 13
-def _softmax_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarray:
+def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarray:
+    """Eq 13's proximity weights (K,) of the point ``g``: ``softmax(-|g - g_k| / proximity)``."""
     dist = np.linalg.norm(g - goals, axis=1)
     w = np.exp(-(dist - dist.min()) / proximity)
     return w / w.sum()
@@ -269,7 +79,7 @@ def goal_features(
     s_move = 1.0 - s_set
     pull = np.zeros_like(g)
     if goals is not None:
-        w = _softmax_weights(g, goals, proximity)
+        w = goal_weights(g, goals, proximity)
         pull = w @ goals - g
     return np.column_stack([s_set * (x - g), s_move * v_dir, leap * v_dir, s_move * pull])
 
@@ -299,7 +109,9 @@ def goal_step(
     return g + phi * (f @ xi)
 
 
-def _label(mode: str, x: np.ndarray, g: np.ndarray, goals: np.ndarray | None, radius: float) -> np.ndarray:
+def goal_label(
+    mode: str, x: np.ndarray, g: np.ndarray, goals: np.ndarray | None, radius: float
+) -> np.ndarray:
     """Goal indices of the strategy for points x (n, D) and dynamic goals g (n, D)."""
     if mode == "nn":
         return nearest_goal_index(x, goals)
@@ -369,7 +181,7 @@ class GoalTracker(Estimator):
 
     def fit(self, traj: Trajectory) -> GoalTracker:
         mode = as_choice("mode", self.mode, GOAL_MODES)
-        xi = _check_xi(self.xi)
+        xi = check_xi(self.xi)
         window = as_positive("window", self.window)
         proximity = as_positive("proximity", self.proximity)
         radius = as_positive("match_radius", self.match_radius)
@@ -379,10 +191,10 @@ class GoalTracker(Estimator):
         if mode in ("nn", "det") and goals is None:
             raise ValidationError(f"traj: mode {mode!r} needs known goals (traj.goals); 'disc' works without")
         jumps, jump_size = self._jumps(traj)
-        inp = _inputs(traj, window, jumps, jump_size)
+        inp = goal_inputs(traj, window, jumps, jump_size)
         settled, direction = inp.settled, inp.direction
-        g = _integrate(inp, xi, proximity)
-        idx = _label(mode, traj.x, g, goals, radius)
+        g = integrate_goal(inp, xi, proximity)
+        idx = goal_label(mode, traj.x, g, goals, radius)
         self.dynamic_goal_ = g
         self.settled_ = settled
         self.direction_ = direction
@@ -454,7 +266,7 @@ def _discover(traj, settled, goals, radius, min_dwell) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- Table II
-class _Inputs(NamedTuple):
+class GoalInputs(NamedTuple):
     """Per-step eq-13 inputs of one record (all but the dynamic goal itself)."""
 
     x: np.ndarray  # (T, D)
@@ -465,12 +277,12 @@ class _Inputs(NamedTuple):
     goals: np.ndarray | None
 
 
-def _inputs(traj: Trajectory, window: float, jumps: np.ndarray, size: np.ndarray) -> _Inputs:
+def goal_inputs(traj: Trajectory, window: float, jumps: np.ndarray, size: np.ndarray) -> GoalInputs:
     leap = np.array([float(np.linalg.norm(size[j])) if j.any() else 0.0 for j in jumps])
-    return _Inputs(traj.x, traj.dt, settledness(traj, window), _direction(traj, window), leap, traj.goals)
+    return GoalInputs(traj.x, traj.dt, settledness(traj, window), _direction(traj, window), leap, traj.goals)
 
 
-def _integrate(inp: _Inputs, xi: np.ndarray, proximity: float) -> np.ndarray:
+def integrate_goal(inp: GoalInputs, xi: np.ndarray, proximity: float) -> np.ndarray:
     """The eq-13 dynamic goal (T, D) from ``g_0 = X_0``."""
     g = np.empty_like(inp.x)
     g[0] = inp.x[0]

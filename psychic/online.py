@@ -1,4 +1,4 @@
-"""Streaming inference at a constant cost per sample (DESIGN §3 "Online", §7).
+"""Streaming inference at a constant cost per sample.
 
 :class:`OnlineInference` takes one sample at a time, ``update(t, x) -> Belief``, and keeps only
 bounded windows and running sums, so the work per sample does not grow with the stream:
@@ -8,25 +8,17 @@ bounded windows and running sums, so the work per sample does not grow with the 
   O(p²) (:class:`psychic._ssr.NormalEquations`) and pysindy's SSR is run on them
   (:func:`psychic._ssr_batch.ssr_normal_many`): the coefficients equal a pysindy SSR fit on the
   same prefix (to rounding; tested to 1e-8 of their scale) without touching past samples.
-- **Jumps**: the residual of each step against the local drift (the mean velocity of the last
-  ``detrend`` non-jump steps), standardised by the median and MAD of a sorted window of the last
-  ``jump_window`` residuals per axis. In place of refitting ECOD on the window, the window's
-  empirical CDF (a bisection in the sorted window) gives the residual's tail rank; a jump is a
-  residual beyond ``threshold`` robust standard deviations whose rank is within the
-  expected-jump budget of the window (the offline :class:`psychic.JumpDetector`'s rule).
-  Synchronous jumps: the joint chi-square test with every axis beyond ``sync_z``.
+- **Jumps**: :class:`psychic.online_jumps.StreamingJumpTest`, the offline
+  :class:`psychic.JumpDetector`'s rule on bounded sorted windows of detrended residuals.
 - **Kramers–Moyal**: causal windowed raw moments ``M1, M2, M4, M6`` of the increments over the
   last ``km_window`` seconds and their eq 8–9 jump parameters (``Belief.km``); the model's
   diffusion, jump rate and jump variance from running sums over the prefix (non-jump residual
   power, jump count and jump residual power).
-- **Goals**: :class:`psychic.goals.SettledScore` (causal settledness) and
+- **Goals**: :class:`psychic.settle.SettledScore` (causal settledness) and
   :func:`psychic.goals.goal_step` (eq 13), the same code as the offline
   :class:`psychic.GoalTracker`; the strategy ``mode`` labels the goal.
-- **NLL baseline** (``model="nll"``): the paper refits on all data at every sample. Here the
-  :class:`psychic.NLLOperator` is refitted every ``nll_refit_every`` samples, warm-started
-  from the previous fit (``warm_start=True``, at most ``nll_max_iter`` EM iterations), with a
-  cold fit beside it whenever the record has doubled (the better likelihood is kept); its cost
-  per refit grows with the record, which is the baseline's nature.
+- **NLL baseline** (``model="nll"``): :class:`psychic.online_nll.StreamingNLL`, warm-started
+  refits every ``nll_refit_every`` samples (the paper refits at every sample).
 
 ``Belief.prediction`` is the MAP prediction ``horizon`` seconds ahead from the current model and
 goal: ``x + mu(x, g) horizon`` for SINDy (zero-mean jumps: the mode is the mean), the NLL
@@ -36,30 +28,22 @@ model's :meth:`~psychic.NLLOperator.predict` for NLL.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.special import chdtri
 
 from ._ssr import NormalEquations, polynomial_features, polynomial_powers, ssr_normal
 from ._ssr_batch import ssr_normal_many
 from ._validation import as_array, as_choice, as_int, as_positive
-from .exceptions import InsufficientDataError, ValidationError
-from .goals import (
-    DEFAULT_XI,
-    GOAL_MODES,
-    SettledScore,
-    SortedWindow,
-    _check_xi,
-    _label,
-    _softmax_weights,
-    goal_step,
-)
-from .jumps import jump_budget
+from .belief import Belief
+from .exceptions import ValidationError
+from .goals import DEFAULT_XI, GOAL_MODES, check_xi, goal_label, goal_step, goal_weights
 from .kramers_moyal import KMSummary, jump_parameters
 from .linear import LinearOperator
+from .online_jumps import StreamingJumpTest
+from .online_nll import StreamingNLL
 from .operator import OperatorModel
+from .settle import SettledScore
 from .sindy import SindyOperator
 from .trajectory import default_axes
 
@@ -68,65 +52,6 @@ __all__ = ["Belief", "OnlineInference"]
 _SSR_KEYS = {
     "alpha", "normalize_columns", "criteria", "max_iter", "kappa", "unbias", "pysindy_history_alias"
 }  # fmt: skip
-
-
-@dataclass(frozen=True, eq=False)
-class Belief:
-    """What the online inference believes after a sample: the controller's input.
-
-    Attributes
-    ----------
-    t : float
-        Time of the sample (s).
-    n_samples : int
-        Samples seen so far, this one included.
-    goal : (D,)
-        The strategy's goal (m): the known goal nearest the hand (``"nn"``), the known goal
-        nearest the dynamic goal (``"det"``), the dynamic goal itself (``"disc"``).
-    goal_index : int
-        Index of ``goal`` among the known goals; -1 for a discovered goal or no known goals.
-    goal_weights : (K,)
-        Eq 13's softmax proximity weights over the known goals (of the dynamic goal; of the hand
-        for ``"nn"``), summing to 1; shape (0,) without known goals. They rank the goals; they are
-        not a calibrated posterior.
-    jump : (D,) bool
-        A jump in the last step, per axis; ``synchronous``: on all axes at once.
-    settled : float
-        The combined settledness ``S_settled`` in [0, 1] that drives eq 13 (1: at rest), as
-        :attr:`psychic.GoalTracker.settled_`; ``settled_axes`` (D,) the per-axis scores.
-    velocity : (D,)
-        Mean hand velocity over the settledness window (m/s).
-    dynamic_goal : (D,)
-        Eq 13's dynamic goal (m).
-    km : KMSummary
-        Causal windowed Kramers–Moyal moments and their eq 8–9 parameters, each (D,).
-    model : OperatorModel
-        The streamed operator model as a fitted model (:class:`psychic.SindyOperator` from the
-        online coefficients, or the NLL baseline's law as a :class:`psychic.LinearOperator`):
-        it can ``rollout``, ``predict`` and ``to_casadi``; every snapshot of one stream has the
-        same ``casadi_structure()``, so a controller feeds its ``parameter_vector()`` to one
-        parametric CasADi function.
-    prediction : (D,)
-        The model's MAP position ``horizon`` seconds ahead toward ``goal`` (m).
-    horizon : float
-        Prediction horizon (s).
-    """
-
-    t: float
-    n_samples: int
-    goal: np.ndarray
-    goal_index: int
-    goal_weights: np.ndarray
-    jump: np.ndarray
-    synchronous: bool
-    settled: float
-    settled_axes: np.ndarray
-    velocity: np.ndarray
-    dynamic_goal: np.ndarray
-    km: KMSummary = field(repr=False)
-    model: OperatorModel = field(repr=False)
-    prediction: np.ndarray = field(repr=False)
-    horizon: float = 0.0
 
 
 class OnlineInference:
@@ -212,7 +137,7 @@ class OnlineInference:
             raise ValidationError(f"goals: mode {self.mode!r} with model {self.model!r} needs known goals")
         self.goals = goals
         self.degree = as_int("degree", degree, minimum=1)
-        self.xi = _check_xi(xi)
+        self.xi = check_xi(xi)
         self.window = as_positive("window", window)
         self.proximity = as_positive("proximity", proximity)
         self.match_radius = as_positive("match_radius", match_radius)
@@ -270,28 +195,34 @@ class OnlineInference:
         self._res = [(np.zeros((d, p, p)), np.zeros((d, p)), np.zeros(d)) for _ in range(2)]
         self._theta = self._features(x, x)  # replaced by the first belief's rows
         self._coef = np.zeros((d, p))
-        self._jw = [SortedWindow(self.jump_window) for _ in range(d)]
+        self._jumps = StreamingJumpTest(
+            d,
+            window_steps=self.jump_window,
+            threshold=self.threshold,
+            budget_z=self.budget_z,
+            sync_alpha=self.sync_alpha,
+            sync_z=self.sync_z,
+            prior_jump_rate=self.prior_jump_rate,
+            prior_time=self.prior_time,
+            min_window=self.min_window,
+            detrend=self.detrend,
+        )
         self._settle = SettledScore(d, self.window)
         self._km: deque[tuple[float, np.ndarray, float]] = deque()
         self._km_sum = np.zeros((4, d))
         self._km_t = 0.0
         self._calm_e2 = np.zeros(d)
-        self._calm_t = np.zeros(d)
         self._jump_e2 = np.zeros(d)
-        self._n_jumps = np.zeros(d)
-        self._elapsed = 0.0
-        self._t0 = t
-        self._recent: deque[np.ndarray] = deque(maxlen=self.detrend)
         self._g = x.copy()
-        self._chi = float(chdtri(d, self.sync_alpha)) if d >= 2 else np.inf
         self._goal, self._index = self._strategy(x, self._g)
         if self.model == "nll":
-            from .nll import NLLOperator
-
-            self._nll = NLLOperator(warm_start=self.nll_warm_start, max_iter=self.nll_max_iter)
-            self._nll_fitted = False
-            self._nll_cold_n = 0
-            self._buf_t, self._buf_x = [t], [x.copy()]
+            self._nll = StreamingNLL(
+                self.goals,
+                refit_every=self.nll_refit_every,
+                max_iter=self.nll_max_iter,
+                warm_start=self.nll_warm_start,
+            )
+            self._nll.update(t, x)
 
     def _features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Library rows (D, p) of (x_a, g_a), bit-identical to pysindy's products."""
@@ -300,7 +231,7 @@ class OnlineInference:
         return polynomial_features(x, g, self._powers)
 
     def _strategy(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, int]:
-        idx = int(_label(self.mode, x[None], g[None], self.goals, self.match_radius)[0])
+        idx = int(goal_label(self.mode, x[None], g[None], self.goals, self.match_radius)[0])
         goal = g.copy() if self.mode == "disc" else self.goals[idx]
         return goal, idx
 
@@ -327,13 +258,7 @@ class OnlineInference:
         x_prev = self._x
         d = x - x_prev
         theta = self._theta  # (D, p) library rows at (x_prev, g_prev), from the last belief
-        # The jump test's residual: the increment less the local drift, the mean velocity of
-        # the last `detrend` steps (jump steps enter it as that mean, so a jump does not leak
-        # into the following steps' drift), as the offline detector detrends by windowed means.
-        local = np.mean(self._recent, axis=0) if len(self._recent) >= 3 else np.zeros_like(d)
-        e = d - local * dt
-        jump, sync = self._detect(e, dt)
-        self._recent.append(np.where(jump, local, d / dt))
+        e, jump, sync = self._jumps.update(d, dt)
         self._update_km(t, d, e, dt, jump)
         s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
         leap = float(np.linalg.norm(self._jump_sizes[jump])) if jump.any() else 0.0
@@ -362,10 +287,7 @@ class OnlineInference:
             if self.n_samples_ % self.refit_every == 0:
                 self._refit_sindy()
         else:
-            self._buf_t.append(t)
-            self._buf_x.append(x.copy())
-            if self.n_samples_ % self.nll_refit_every == 0:
-                self._refit_nll()
+            self._nll.update(t, x)
         return self._belief(t, x, jump, sync, s, s_axes)
 
     def _refit_sindy(self) -> None:
@@ -383,53 +305,7 @@ class OnlineInference:
             return
         self._coef[ok] = ssr_normal_many(self._gram[ok], self._rhs[ok], self._yy[ok], self._n, **self.ssr)
 
-    def _refit_nll(self) -> None:
-        from .trajectory import Trajectory
-
-        k = self.goals.shape[0]
-        if len(self._buf_t) < max(self._nll.min_samples, 5 * k + 1):
-            return
-        traj = Trajectory(np.asarray(self._buf_t), np.asarray(self._buf_x), goals=self.goals)
-        try:
-            self._nll.fit(traj)
-            # A warm start can stay in the basin of an early, short-prefix fit: whenever the
-            # record has doubled since the last cold fit, fit from scratch too and keep the
-            # better likelihood (log2(T) cold fits in all).
-            if self.nll_warm_start and traj.n_samples >= 2 * self._nll_cold_n:
-                from .nll import NLLOperator
-
-                cold = NLLOperator(warm_start=True, max_iter=self._nll.max_iter).fit(traj)
-                self._nll_cold_n = traj.n_samples
-                if cold.loglik_ > self._nll.loglik_:
-                    self._nll = cold
-            self._nll_fitted = True
-        except InsufficientDataError:  # pragma: no cover - guarded by the length check
-            pass
-
     # ------------------------------------------------------------------ parts
-    def _detect(self, e: np.ndarray, dt: float) -> tuple[np.ndarray, bool]:
-        u = e / np.sqrt(dt)
-        dim = u.shape[0]
-        z = np.zeros(dim)
-        in_budget = np.zeros(dim, dtype=bool)
-        rate = (self._n_jumps + self.prior_jump_rate * self.prior_time) / (self._elapsed + self.prior_time)
-        for a, w in enumerate(self._jw):
-            w.push(float(u[a]))
-            n = len(w)
-            if n < self.min_window:
-                continue
-            med, mad = w.median_mad()
-            z[a] = (u[a] - med) / max(mad, 1e-12 * (abs(med) + 1.0), 1e-300)
-            expected = rate[a] * dt * n
-            in_budget[a] = 2 * w.tail_count(float(u[a])) - 1 <= jump_budget(expected, self.budget_z)
-        jump = in_budget & (np.abs(z) > self.threshold)
-        sync = False
-        if dim >= 2:
-            sync = bool(jump.all() or (np.sum(z**2) > self._chi and np.all(np.abs(z) >= self.sync_z)))
-            if sync:
-                jump = np.ones(dim, dtype=bool)
-        return jump, sync
-
     def _update_km(self, t: float, d: np.ndarray, e: np.ndarray, dt: float, jump: np.ndarray) -> None:
         powers = np.stack([d, d**2, d**4, d**6])
         self._km.append((t, powers, dt))
@@ -439,12 +315,8 @@ class OnlineInference:
             _, old, old_dt = self._km.popleft()
             self._km_sum -= old
             self._km_t -= old_dt
-        self._elapsed += dt
-        calm = ~jump
-        self._calm_t += np.where(calm, dt, 0.0)
-        self._n_jumps += jump
         if self.model == "nll":  # with SINDy the noise terms come from the fit's residual sums
-            self._calm_e2 += np.where(calm, e**2, 0.0)
+            self._calm_e2 += np.where(~jump, e**2, 0.0)
             self._jump_e2 += np.where(jump, e**2, 0.0)
 
     def _noise_terms(self) -> tuple[np.ndarray, np.ndarray]:
@@ -464,10 +336,11 @@ class OnlineInference:
             )
         else:
             calm, jumps = self._calm_e2, self._jump_e2
-        s2 = calm / np.maximum(self._calm_t, 1e-300)
-        mean_dt = self._elapsed / max(self.n_samples_, 1)
-        per_jump = jumps / np.maximum(self._n_jumps, 1.0)
-        jv = np.where(self._n_jumps > 0, np.maximum(per_jump - s2 * mean_dt, 0.0), 0.0)
+        counts = self._jumps
+        s2 = calm / np.maximum(counts.calm_time, 1e-300)
+        mean_dt = counts.elapsed / max(self.n_samples_, 1)
+        per_jump = jumps / np.maximum(counts.n_jumps, 1.0)
+        jv = np.where(counts.n_jumps > 0, np.maximum(per_jump - s2 * mean_dt, 0.0), 0.0)
         return s2, jv
 
     def _belief(
@@ -477,12 +350,12 @@ class OnlineInference:
         if self.goals is None:
             weights = np.zeros(0)
         else:
-            weights = _softmax_weights(x if self.mode == "nn" else self._g, self.goals, self.proximity)
+            weights = goal_weights(x if self.mode == "nn" else self._g, self.goals, self.proximity)
         h = self.horizon
         self._theta = self._features(x, self._goal)  # the next step's library rows
         if self.n_samples_:
             s2, jv = self._noise_terms()
-            lam = self._n_jumps / max(self._elapsed, 1e-300)
+            lam = self._jumps.n_jumps / max(self._jumps.elapsed, 1e-300)
         else:
             s2 = lam = jv = np.zeros(dim)
         self._jump_sizes = np.sqrt(jv)  # the next step's jump push (eq 13), causal
@@ -492,8 +365,8 @@ class OnlineInference:
             )
             # zero-mean jumps: the MAP of the held-drift density is its mean
             prediction = x + np.einsum("ap,ap->a", self._theta, self._coef) * h
-        elif self._nll_fitted:
-            model = self._nll.to_linear()
+        elif self._nll.model is not None:
+            model = self._nll.model
             prediction = model.predict(x[None], self._goal[None], h)[0]
         else:  # before the first NLL fit: no drift, the stream's own noise terms
             law = {"theta": 0.0, "diffusion": np.maximum(s2, OperatorModel.var_floor), "jump_rate": lam}

@@ -1,0 +1,71 @@
+"""The belief of the online inference after a sample: the controller's input."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .kramers_moyal import KMSummary
+from .operator import OperatorModel
+
+__all__ = ["Belief"]
+
+
+@dataclass(frozen=True, eq=False)
+class Belief:
+    """What the online inference believes after a sample: the controller's input.
+
+    Attributes
+    ----------
+    t : float
+        Time of the sample (s).
+    n_samples : int
+        Samples seen so far, this one included.
+    goal : (D,)
+        The strategy's goal (m): the known goal nearest the hand (``"nn"``), the known goal
+        nearest the dynamic goal (``"det"``), the dynamic goal itself (``"disc"``).
+    goal_index : int
+        Index of ``goal`` among the known goals; -1 for a discovered goal or no known goals.
+    goal_weights : (K,)
+        Eq 13's softmax proximity weights over the known goals (of the dynamic goal; of the hand
+        for ``"nn"``), summing to 1; shape (0,) without known goals. They rank the goals; they are
+        not a calibrated posterior.
+    jump : (D,) bool
+        A jump in the last step, per axis; ``synchronous``: on all axes at once.
+    settled : float
+        The combined settledness ``S_settled`` in [0, 1] that drives eq 13 (1: at rest), as
+        :attr:`psychic.GoalTracker.settled_`; ``settled_axes`` (D,) the per-axis scores.
+    velocity : (D,)
+        Mean hand velocity over the settledness window (m/s).
+    dynamic_goal : (D,)
+        Eq 13's dynamic goal (m).
+    km : KMSummary
+        Causal windowed Kramers–Moyal moments and their eq 8–9 parameters, each (D,).
+    model : OperatorModel
+        The streamed operator model as a fitted model (:class:`psychic.SindyOperator` from the
+        online coefficients, or the NLL baseline's law as a :class:`psychic.LinearOperator`):
+        it can ``rollout``, ``predict`` and ``to_casadi``; every snapshot of one stream has the
+        same ``casadi_structure()``, so a controller feeds its ``parameter_vector()`` to one
+        parametric CasADi function.
+    prediction : (D,)
+        The model's MAP position ``horizon`` seconds ahead toward ``goal`` (m).
+    horizon : float
+        Prediction horizon (s).
+    """
+
+    t: float
+    n_samples: int
+    goal: np.ndarray
+    goal_index: int
+    goal_weights: np.ndarray
+    jump: np.ndarray
+    synchronous: bool
+    settled: float
+    settled_axes: np.ndarray
+    velocity: np.ndarray
+    dynamic_goal: np.ndarray
+    km: KMSummary = field(repr=False)
+    model: OperatorModel = field(repr=False)
+    prediction: np.ndarray = field(repr=False)
+    horizon: float = 0.0

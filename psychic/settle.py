@@ -1,0 +1,202 @@
+"""Settledness (paper eq 11–12), offline and streaming.
+
+Over a causal window of ``window`` seconds the drift signal-to-noise ratio
+``R = |mean(v)| / std(v)`` of the hand velocity ``v`` is large while the hand travels and small
+while it lingers. With a robust centre and spread (median and MAD, the MAD floored) of the steps
+that look settled, ``S_settled = (1 + erf((c - R) / (sqrt(2) MAD))) / 2`` where ``c`` is the
+pure-diffusion null's 95th percentile of ``R`` plus two MADs; ``S_move = 1 - S_settled``.
+
+:func:`settledness` scores a whole record (the robust statistics of the whole record);
+:class:`SettledScore` is its causal, constant-cost streaming form (the robust statistics of a
+bounded history), the per-sample core of :class:`psychic.OnlineInference`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from typing import Any, NamedTuple
+
+import numpy as np
+from scipy.special import chdtri, erf
+
+from ._windows import window_bounds, window_sum
+from .trajectory import Trajectory
+
+__all__ = ["Settled", "SettledScore", "SortedWindow", "settledness"]
+
+_MAD = 1.482602218505602
+_NULL95_1D = float(np.sqrt(chdtri(1, 0.05)))
+
+
+def _snr(mean: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drift signal-to-noise ratios: combined over axes (...,) and per axis (..., D)."""
+    speed = np.linalg.norm(mean, axis=-1)
+    spread = np.sqrt(var.sum(axis=-1) / var.shape[-1])
+    tiny = 1e-12 + 1e-9 * np.max(spread, initial=0.0)
+    per_axis = np.abs(mean) / (np.sqrt(var) + tiny)
+    return speed / (spread + tiny), per_axis
+
+
+def _robust(ref: np.ndarray, mad_floor: float) -> tuple[float, float]:
+    med = float(np.median(ref))
+    mad = _MAD * float(np.median(np.abs(ref - med)))
+    return med, max(mad, mad_floor * max(med, 1e-12), 1e-12)
+
+
+def _s_settled(r: Any, null95: Any, mad: Any) -> np.ndarray:
+    """Eq 12 with its centre at the null's 95th percentile plus two MADs (module docstring)."""
+    centre = np.asarray(null95) + 2.0 * np.asarray(mad)
+    return 0.5 * (1.0 + erf((centre - np.asarray(r)) / (np.sqrt(2.0) * np.asarray(mad))))
+
+
+def settledness(traj: Trajectory, window: float = 0.5, mad_floor: float = 0.05) -> np.ndarray:
+    """``S_settled`` (T,) in [0, 1] from the windowed drift SNR (eq 11–12).
+
+    The robust centre and spread are those of the steps that look settled under a
+    pure-diffusion null (``R`` below its null 95th percentile ``sqrt(chi2_D(0.95) / n_window)``)
+    over the whole record, so a record that is mostly dwelling does not put half of its
+    dwelling below ``S_settled = 0.5``; with fewer than five such steps, of all steps.
+    """
+    v = traj.increments / traj.dt[:, None]
+    a, b = window_bounds(traj.t[1:], window, "causal", min_count=3)
+    n_w = (b - a)[:, None].astype(float)
+    mean = window_sum(v, a, b) / n_w
+    var = np.maximum(window_sum(v**2, a, b) / n_w - mean**2, 0.0)
+    r, _ = _snr(mean, var)
+    null95 = np.sqrt(chdtri(traj.n_axes, 0.05) / n_w[:, 0])
+    calm = r <= null95
+    _, mad = _robust(r[calm] if calm.sum() >= 5 else r, mad_floor)
+    s = _s_settled(r, float(np.median(null95)), mad)
+    return np.concatenate([[s[0]], s])  # sample 0 inherits the first step's value
+
+
+class SortedWindow:
+    """The last ``size`` values kept sorted: median, MAD and tail counts by bisection.
+
+    Each :meth:`push` is O(size) at most (a list insertion), independent of how many values
+    have passed through; the streaming jump detector and :class:`SettledScore` use it.
+    """
+
+    __slots__ = ("_robust", "order", "size", "srt")
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.order: deque[float] = deque()
+        self.srt: list[float] = []
+        self._robust: tuple[float, float] | None = None
+
+    def __len__(self) -> int:
+        return len(self.srt)
+
+    def push(self, v: float) -> None:
+        self.order.append(v)
+        bisect.insort(self.srt, v)
+        if len(self.order) > self.size:
+            self.srt.pop(bisect.bisect_left(self.srt, self.order.popleft()))
+        self._robust = None
+
+    def median_mad(self) -> tuple[float, float]:
+        """Median and normal-consistent MAD (``1.4826 median|v - median|``) of the window."""
+        if self._robust is None:
+            self._robust = self._median_mad()
+        return self._robust
+
+    def _median_mad(self) -> tuple[float, float]:
+        a = np.asarray(self.srt)
+        n = a.size
+        med = 0.5 * (a[(n - 1) // 2] + a[n // 2])
+        dev = np.abs(a - med)
+        lo, hi = (n - 1) // 2, n // 2
+        part = np.partition(dev, (lo, hi))
+        return float(med), _MAD * 0.5 * float(part[lo] + part[hi])
+
+    def tail_count(self, v: float) -> int:
+        """Window values at least as extreme as ``v`` on its side (``v`` itself included)."""
+        left = bisect.bisect_right(self.srt, v)
+        right = len(self.srt) - bisect.bisect_left(self.srt, v)
+        return min(left, right)
+
+
+class Settled(NamedTuple):
+    """One streaming settledness reading: ``score`` the combined ``S_settled`` (1 = at rest),
+    ``axes`` (D,) the per-axis scores, ``direction`` (D,) the unit motion direction and
+    ``velocity`` (D,) the window's mean velocity (m/s)."""
+
+    score: float
+    axes: np.ndarray
+    direction: np.ndarray
+    velocity: np.ndarray
+
+
+class SettledScore:
+    """Causal, constant-cost settledness: the streaming form of :func:`settledness`.
+
+    The streaming protocol of :class:`psychic.OnlineInference`: ``reset()`` and
+    ``update(t, x) -> Settled`` with the hand position ``x`` (D,) at time ``t`` (s). Keeps the
+    velocity sums of the last ``window`` seconds and a sorted history of the last ``history``
+    calm SNR values (their median and MAD), so each update costs O(history) at most,
+    independent of the stream's length. The first sample reads as settled.
+    """
+
+    def __init__(self, n_axes: int, window: float = 0.5, mad_floor: float = 0.05, history: int = 400):
+        self.n_axes, self.window, self.mad_floor, self.history = n_axes, window, mad_floor, history
+        self._null_d = float(np.sqrt(chdtri(n_axes, 0.05)))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream."""
+        d = self.n_axes
+        self._steps: deque[tuple[float, np.ndarray]] = deque()
+        self._sum = np.zeros(d)
+        self._sum2 = np.zeros(d)
+        self._calm = SortedWindow(self.history)  # calm SNR values, combined
+        self._calm_axes = [SortedWindow(self.history) for _ in range(d)]
+        self._last: tuple[float, np.ndarray] | None = None
+
+    def _mad(self, store: SortedWindow, fallback: float) -> float:
+        if len(store) < 5:
+            return max(self.mad_floor * max(fallback, 1e-12), 1e-12)
+        med, mad = store.median_mad()
+        return max(mad, self.mad_floor * max(med, 1e-12), 1e-12)
+
+    def update(self, t: float, x: np.ndarray) -> Settled:
+        """Add the hand position ``x`` (D,) (m) at time ``t`` (s), after the previous sample."""
+        last, self._last = self._last, (t, x)
+        if last is None:
+            zero = np.zeros(self.n_axes)
+            return Settled(1.0, np.ones(self.n_axes), zero, zero)
+        v = (x - last[1]) / (t - last[0])
+        self._steps.append((t, v))
+        self._sum += v
+        self._sum2 += v * v
+        # Same window as window_bounds(..., "causal", min_count=3): within `window`, at least 3.
+        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window + 1e-9:
+            _, old = self._steps.popleft()
+            self._sum -= old
+            self._sum2 -= old * old
+        n = len(self._steps)
+        mean = self._sum / n
+        var = np.maximum(self._sum2 / n - mean**2, 0.0)
+        r, r_axes = _snr(mean, var)
+        r = float(r)
+        root_n = math.sqrt(n)
+        null95 = self._null_d / root_n
+        if r <= null95:
+            self._calm.push(r)
+        s = _s_settled_scalar(r, null95, self._mad(self._calm, r))
+        null1 = _NULL95_1D / root_n
+        s_axes = np.empty_like(r_axes)
+        for k, (store, rk) in enumerate(zip(self._calm_axes, r_axes.tolist(), strict=True)):
+            if rk <= null1:
+                store.push(rk)
+            s_axes[k] = _s_settled_scalar(rk, null1, self._mad(store, rk))
+        speed = math.sqrt(float(mean @ mean))
+        v_dir = mean / speed if speed > 0 else np.zeros_like(mean)
+        return Settled(s, s_axes, v_dir, mean)
+
+
+def _s_settled_scalar(r: float, null95: float, mad: float) -> float:
+    """:func:`_s_settled` for one value, in Python floats."""
+    return 0.5 * (1.0 + math.erf((null95 + 2.0 * mad - r) / (math.sqrt(2.0) * mad)))
