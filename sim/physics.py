@@ -1,0 +1,227 @@
+"""Stepping a scene: commanded accelerations in, checked physics states out.
+
+:class:`Physics` owns a private copy of the scene's model and its ``MjData``. One
+:meth:`Physics.advance` runs one control period (``scene.n_substeps`` physics steps) with the
+force ``F = m (u - gravity)`` held (see :mod:`psychic.sim.scenes` for why that realises the
+acceleration ``u``), then checks the result. MuJoCo reports trouble (a NaN control, a NaN or
+huge position, velocity or acceleration, a full contact buffer) in ``data.warning`` and, by
+default, silently resets the state; the scenes switch that auto-reset off, and every period
+ends with a check of the warning counters and of the state's finiteness and magnitude that
+raises :class:`psychic.exceptions.SimulationError`. MuJoCo's warning text goes to a handler
+installed for the duration of the steps (so no ``MUJOCO_LOG.TXT`` lands in the working
+directory) and into the error message.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from psychic._validation import as_array
+from psychic.exceptions import SimulationError, ValidationError
+
+from .scenes import Scene
+
+__all__ = ["MAX_ACCELERATION", "Physics", "RobotState"]
+
+MAX_ACCELERATION = 100.0  # m/s²: a larger command is a controller fault, not a request
+_MAX_SPEED = 50.0  # m/s: beyond this the state has run away
+_MAX_POSITION = 10.0  # m from the origin
+
+
+class RobotState(NamedTuple):
+    """End-effector position ``p`` (3,) in metres and velocity ``v`` (3,) in m/s."""
+
+    p: np.ndarray
+    v: np.ndarray
+
+
+@contextmanager
+def _captured_warnings(sink: list[str]) -> Iterator[None]:
+    """Route MuJoCo's warning text to ``sink`` instead of stdout and MUJOCO_LOG.TXT."""
+    import mujoco
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(sink.append)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+class Physics:
+    """A scene's physics, one control period at a time.
+
+    Parameters
+    ----------
+    scene : Scene
+        From :func:`psychic.sim.make_scene`; its model is copied, so several ``Physics`` can
+        share a scene.
+    """
+
+    def __init__(self, scene: Scene) -> None:
+        import mujoco
+
+        if not isinstance(scene, Scene):
+            raise ValidationError(f"scene: expected a psychic.sim.Scene, got {type(scene).__name__}")
+        self.scene = scene
+        self.model = copy.copy(scene.model)
+        self.data = mujoco.MjData(self.model)
+        self._mujoco = mujoco
+        m = self.model
+        self._qadr = np.array([m.jnt_qposadr[m.joint(f"slide_{a}").id] for a in "xyz"])
+        self._vadr = np.array([m.jnt_dofadr[m.joint(f"slide_{a}").id] for a in "xyz"])
+        self._act = np.array([m.actuator(f"force_{a}").id for a in "xyz"])
+        self._gravity = np.array(m.opt.gravity, dtype=float)
+        self._has_object = scene.task == "pick-place"
+        if self._has_object:
+            self._obj_qadr = m.jnt_qposadr[m.joint("object_free").id]
+            self._obj_vadr = m.jnt_dofadr[m.joint("object_free").id]
+            self._weld = m.equality("grasp").id
+        # Per control period the grasp offset shrinks by this factor (time constant 0.1 s).
+        self._centring = float(np.exp(-scene.control_dt / 0.1))
+        self._n_warn = int(mujoco.mjtWarning.mjNWARNING)
+        self._warn_names = [mujoco.mjtWarning(i).name for i in range(self._n_warn)]
+        self.n_periods = 0
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, start: Any = None) -> None:
+        """Back to the scene's start (or ``start`` (3,) m) at rest, object on its pedestal."""
+        mj = self._mujoco
+        mj.mj_resetData(self.model, self.data)
+        p0 = self.scene.start if start is None else as_array("start", start, shape=(3,))
+        self.data.qpos[self._qadr] = p0
+        if self._has_object:
+            self.data.eq_active[self._weld] = 0
+        self.grasped = False
+        self.n_periods = 0
+        mj.mj_forward(self.model, self.data)
+
+    @property
+    def time(self) -> float:
+        """Simulated time (s)."""
+        return float(self.data.time)
+
+    @property
+    def state(self) -> RobotState:
+        """End-effector position and velocity (copies)."""
+        return RobotState(self.data.qpos[self._qadr].copy(), self.data.qvel[self._vadr].copy())
+
+    def robot_state(self) -> np.ndarray:
+        """``[p, v]`` (6,), the controllers' ``robot_state``."""
+        return np.concatenate([self.data.qpos[self._qadr], self.data.qvel[self._vadr]])
+
+    def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The carried object's centre (3,) m and orientation quaternion (4,) (w, x, y, z)."""
+        if not self._has_object:
+            raise ValidationError(f"scene {self.scene.name!r} has no object")
+        # From qpos, not xpos: after mj_step, xpos still holds the kinematics of the last substep's start.
+        q = self.data.qpos[self._obj_qadr : self._obj_qadr + 7]
+        return q[:3].copy(), q[3:].copy()
+
+    def object_velocity(self) -> np.ndarray:
+        """The object's linear velocity (3,) m/s."""
+        if not self._has_object:
+            raise ValidationError(f"scene {self.scene.name!r} has no object")
+        return self.data.qvel[self._obj_vadr : self._obj_vadr + 3].copy()
+
+    # --------------------------------------------------------------- grasping
+    def grasp(self) -> None:
+        """Weld the object to the gripper in their current relative pose (no snap).
+
+        Over the next control periods the weld's offset decays to zero with a 0.1 s time
+        constant: the object is drawn onto the grasp point, as closing fingers centre it.
+        """
+        if not self._has_object:
+            raise ValidationError(f"scene {self.scene.name!r} has no object to grasp")
+        mj, m, d = self._mujoco, self.model, self.data
+        obj, quat = self.object_pose()
+        # Weld data: anchor on the object (its centre), the object's position and orientation in
+        # the gripper's frame (the gripper never rotates: slide joints only), torque scale.
+        m.eq_data[self._weld, 0:3] = 0.0
+        m.eq_data[self._weld, 3:6] = obj - d.qpos[self._qadr]
+        m.eq_data[self._weld, 6:10] = quat
+        m.eq_data[self._weld, 10] = 1.0
+        d.eq_active[self._weld] = 1
+        self.grasped = True
+        mj.mj_forward(m, d)
+
+    def release(self) -> None:
+        """Switch the weld off: the object falls free."""
+        if not self._has_object:
+            raise ValidationError(f"scene {self.scene.name!r} has no object to release")
+        self.data.eq_active[self._weld] = 0
+        self.grasped = False
+        self._mujoco.mj_forward(self.model, self.data)
+
+    # ---------------------------------------------------------------- stepping
+    def force_for(self, u: np.ndarray) -> np.ndarray:
+        """Actuator forces (3,) N that realise the acceleration ``u`` (3,) m/s² with gravity cancelled."""
+        mass = self.scene.ee_mass + (self.scene.object_mass if self.grasped else 0.0)
+        return mass * (u - self._gravity)
+
+    def advance(self, u: Any, n_steps: int | None = None) -> RobotState:
+        """Hold the acceleration command ``u`` (3,) m/s² for one control period and check the result.
+
+        Raises
+        ------
+        SimulationError
+            ``u`` is not finite or exceeds ``MAX_ACCELERATION``; MuJoCo raised a warning during the
+            steps; or the state is non-finite or has run away. The state is left as it was found
+            (nothing is reset), so it can be inspected.
+        """
+        u = np.asarray(u, dtype=float)
+        if u.shape != (3,):
+            raise ValidationError(f"u: expected an acceleration of shape (3,), got {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise SimulationError(
+                f"u: non-finite acceleration command {u.tolist()} at t = {self.time:.3f} s "
+                f"(control period {self.n_periods}); it was not applied"
+            )
+        if np.max(np.abs(u)) > MAX_ACCELERATION:
+            raise SimulationError(
+                f"u: acceleration command {u.tolist()} m/s² exceeds {MAX_ACCELERATION} m/s² at "
+                f"t = {self.time:.3f} s (control period {self.n_periods}); it was not applied"
+            )
+        self.data.ctrl[self._act] = self.force_for(u)
+        if self.grasped and self._centring < 1.0:
+            # The closing gripper draws the object's centre onto the grasp point.
+            self.model.eq_data[self._weld, 3:6] *= self._centring
+        self.step_raw(self.scene.n_substeps if n_steps is None else n_steps)
+        self.n_periods += 1
+        return self.state
+
+    def step_raw(self, n_steps: int) -> None:
+        """``n_steps`` physics steps on the current controls, then the checks (see :meth:`advance`)."""
+        messages: list[str] = []
+        t0 = self.time
+        with _captured_warnings(messages):
+            self._mujoco.mj_step(self.model, self.data, nstep=int(n_steps))
+        self.check(t0, messages)
+
+    def check(self, t0: float, messages: list[str] | None = None) -> None:
+        """Raise :class:`SimulationError` on a MuJoCo warning or a bad state (no reset)."""
+        d = self.data
+        raised = [
+            f"{self._warn_names[i]} x{d.warning[i].number} (info {d.warning[i].lastinfo})"
+            for i in range(self._n_warn)
+            if d.warning[i].number > 0
+        ]
+        where = f"between t = {t0:.3f} s and {self.time:.3f} s (control period {self.n_periods})"
+        if raised:
+            text = "; ".join(m.strip() for m in (messages or [])) or "no message"
+            raise SimulationError(f"MuJoCo warning {where}: {', '.join(raised)}: {text}")
+        qpos, qvel = d.qpos, d.qvel
+        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+            raise SimulationError(f"non-finite state {where}: qpos {qpos.tolist()}, qvel {qvel.tolist()}")
+        if np.max(np.abs(qvel)) > _MAX_SPEED or np.max(np.abs(qpos)) > _MAX_POSITION:
+            i = int(np.argmax(np.abs(qvel)))
+            raise SimulationError(
+                f"unstable state {where}: |qvel| up to {abs(qvel[i]):.3g} (limit {_MAX_SPEED} m/s), "
+                f"|qpos| up to {np.max(np.abs(qpos)):.3g} (limit {_MAX_POSITION} m)"
+            )
