@@ -48,7 +48,12 @@ BOUNDS = ((-0.45, 0.45), (-0.4, 0.4), (-0.15, 0.55))
 def make_model() -> LinearOperator:
     """The simulator's defaults on three axes."""
     return LinearOperator(
-        theta=np.full(3, 2.5), sigma2=np.full(3, 4e-4), lam=np.full(3, 0.4), sigma_b2=np.full(3, 9e-4)
+        {
+            "theta": np.full(3, 2.5),
+            "diffusion": np.full(3, 4e-4),
+            "jump_rate": np.full(3, 0.4),
+            "jump_var": np.full(3, 9e-4),
+        }
     )
 
 

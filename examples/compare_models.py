@@ -50,7 +50,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
         rows["no motion"].append(float(np.sum(np.diff(traj.x, axis=0) ** 2)))
         rows["SINDy known"].append(rss(SindyOperator().fit(traj, known), traj, known))
         rows["SINDy NN"].append(rss(SindyOperator().fit(traj, nn), traj, nn))
-        nll = NLLOperator().fit(traj, traj.goals)
+        nll = NLLOperator().fit(traj)
         rows["NLL known"].append(rss(nll, traj, known))
         rows["NLL NN"].append(rss(nll, traj, nn))
     base = np.mean(rows["no motion"])
