@@ -33,7 +33,7 @@ import numpy as np
 
 from psychic import simulate_operator
 from psychic.online import OnlineInference
-from psychic.sindy import _fit_sindy
+from psychic.polynomial import fit_polynomial
 
 DT = 0.05
 SSR = {"alpha": 1e-6, "criteria": "coefficient_value", "normalize_columns": True}
@@ -70,7 +70,7 @@ def refit_times(traj, goal: np.ndarray, samples: range, orders: tuple[int, ...] 
             x = traj.x[:n, a]
             d = traj.x[1 : n + 1, a] - x
             for order in orders:
-                _fit_sindy(x, traj.t[:n], d**order / dt, goal[:n, a], 1, SSR, ("x", "g"))
+                fit_polynomial(x, traj.t[:n], d**order / dt, goal[:n, a], 1, SSR, ("x", "g"))
         out[j] = time.perf_counter() - t0
     return out
 

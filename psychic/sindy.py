@@ -1,6 +1,6 @@
 """SINDy fits of the jump-drift-diffusion terms, the goal as control input (paper §III).
 
-Per axis ``a`` (axes are independent, DESIGN §3) the pointwise drift samples ``d_a / dt`` are
+Per axis ``a`` (axes are independent) the pointwise drift samples ``d_a / dt`` are
 regressed by pysindy's SSR on a polynomial library of ``(x_a, g_a)``, the goal entering as the
 control input ``u``: ``SINDy(...).fit(x_a, t, x_dot=d_a/dt, u=g_a)``. This is a conditional-moment
 estimator of ``M1(x, g)``. The goal-aware residuals ``r = d - mu(x, g) dt`` are then exact
@@ -22,7 +22,6 @@ parsing strings, in numpy and in CasADi (:meth:`SindyOperator.to_casadi`).
 from __future__ import annotations
 
 import os
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -34,109 +33,10 @@ from ._validation import as_array, as_choice, as_int, check_fitted
 from .exceptions import InsufficientDataError, ModelFileError, ValidationError
 from .kramers_moyal import jump_parameters
 from .operator import OperatorModel, Terms
+from .polynomial import PolynomialTerms, fit_polynomial
 from .trajectory import Trajectory, check_trajectory
 
-__all__ = ["PolynomialTerms", "SindyOperator"]
-
-
-class PolynomialTerms:
-    """A fitted polynomial in ``(x, g)`` of one axis: ``sum_j coef_j x**p_j g**q_j``.
-
-    ``powers`` (J, 2) integer exponents of ``(x, g)`` (pysindy's ``feature_library.powers_``),
-    ``coef`` (J,).
-    """
-
-    __slots__ = ("coef", "names", "powers")
-
-    def __init__(self, powers: Any, coef: Any, names: tuple[str, str] = ("x", "g")) -> None:
-        self.powers = np.asarray(powers, dtype=int).reshape(-1, 2)
-        self.coef = np.asarray(coef, dtype=float).reshape(-1)
-        if self.coef.shape[0] != self.powers.shape[0] or np.any(self.powers < 0):
-            raise ValidationError(
-                f"powers, coef: {self.powers.shape[0]} terms but {self.coef.shape[0]} coefficients"
-            )
-        self.names = names
-
-    def __call__(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
-        out = np.zeros(np.broadcast(x, g).shape)
-        for (p, q), c in zip(self.powers, self.coef, strict=True):
-            if c != 0.0:
-                out = out + c * x**p * g**q
-        return out
-
-    def derivative_x(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
-        out = np.zeros(np.broadcast(x, g).shape)
-        for (p, q), c in zip(self.powers, self.coef, strict=True):
-            if c != 0.0 and p > 0:
-                out = out + c * p * x ** (p - 1) * g**q
-        return out
-
-    def casadi(self, x: Any, g: Any, coef: Any) -> Any:
-        """The polynomial on CasADi ``x``, ``g`` with coefficients ``coef`` (J,), symbolic or numeric."""
-        out = 0
-        for j, (p, q) in enumerate(self.powers):
-            out = out + coef[j] * x ** int(p) * g ** int(q)
-        return out
-
-    def term_names(self) -> list[str]:
-        out = []
-        for p, q in self.powers:
-            parts = [f"{n}^{e}" if e > 1 else n for n, e in zip(self.names, (p, q), strict=True) if e > 0]
-            out.append(" ".join(parts) if parts else "1")
-        return out
-
-    def active(self) -> list[str]:
-        return [n for n, c in zip(self.term_names(), self.coef, strict=True) if c != 0.0]
-
-    def format(self, precision: int = 4) -> str:
-        items = [
-            f"{c:+.{precision}g}" + ("" if n == "1" else f" {n}")
-            for n, c in zip(self.term_names(), self.coef, strict=True)
-            if c != 0.0
-        ]
-        text = " ".join(items) if items else "0"
-        return text[1:] if text.startswith("+") else text
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"powers": self.powers.tolist(), "coef": self.coef.tolist(), "names": list(self.names)}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str) -> PolynomialTerms:
-        try:
-            return cls(
-                require(d, "powers", source), require(d, "coef", source), tuple(d.get("names", ("x", "g")))
-            )
-        except (TypeError, ValueError) as exc:
-            if isinstance(exc, ModelFileError):
-                raise
-            raise ModelFileError(f"{source}: malformed polynomial terms ({exc})") from None
-
-
-def _fit_sindy(
-    x: np.ndarray,
-    t: np.ndarray,
-    target: np.ndarray,
-    u: np.ndarray,
-    degree: int,
-    optimizer_kw: dict[str, Any],
-    names: tuple[str, str],
-) -> PolynomialTerms:
-    """The one seam to pysindy: SSR on a polynomial library of (x, u), goal as control input."""
-    import pysindy as ps
-
-    library = ps.PolynomialLibrary(degree=degree, include_bias=True)
-    model = ps.SINDy(optimizer=ps.SSR(**optimizer_kw), feature_library=library)
-    with warnings.catch_warnings():
-        # Discrete goal values make powers of g collinear with the bias; SSR removes them.
-        warnings.simplefilter("ignore")
-        model.fit(
-            x.reshape(-1, 1), t=t, x_dot=target.reshape(-1, 1), u=u.reshape(-1, 1), feature_names=list(names)
-        )
-    powers = np.asarray(model.feature_library.powers_)
-    coef = np.asarray(model.coefficients())[0]
-    if powers.shape[0] != coef.shape[0]:  # pragma: no cover - a pysindy change
-        raise RuntimeError("pysindy returned coefficients that do not match its library's powers_")
-    return PolynomialTerms(powers, coef, names)
+__all__ = ["SindyOperator"]
 
 
 class SindyOperator(OperatorModel):
@@ -215,7 +115,7 @@ class SindyOperator(OperatorModel):
                 raise InsufficientDataError(
                     f"traj: axis {ax!r} and its goal never change; the drift is not identifiable"
                 )
-            terms = _fit_sindy(x[:, k], t, d[:, k] / dt, g[:, k], degree, ssr, names)
+            terms = fit_polynomial(x[:, k], t, d[:, k] / dt, g[:, k], degree, ssr, names)
             drift.append(terms)
             resid[:, k] = d[:, k] - terms(x[:, k], g[:, k]) * dt
         self.drift_ = drift
@@ -289,7 +189,7 @@ class SindyOperator(OperatorModel):
     def _fit_moment(x, t, y, u, degree, ssr, names) -> PolynomialTerms:
         if degree == 0:
             return PolynomialTerms(np.zeros((1, 2), dtype=int), [float(np.mean(y))], names)
-        return _fit_sindy(x, t, y, u, degree, ssr, names)
+        return fit_polynomial(x, t, y, u, degree, ssr, names)
 
     # ------------------------------------------------------------ the terms
     def _moment_terms(self, x: Any, g: Any, k: int, coef: Any = None, backend: str = "numpy") -> tuple:

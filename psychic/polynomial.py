@@ -1,0 +1,119 @@
+"""Per-axis polynomials in ``(x, g)`` and the one seam to pysindy.
+
+:func:`fit_polynomial` runs pysindy's SSR on a polynomial library of ``(x_a, g_a)`` with the goal
+as the control input (``SINDy(...).fit(x, t, x_dot=target, u=g)``); :class:`PolynomialTerms`
+holds the result as the library's ``powers_`` and the coefficients and evaluates it in numpy
+and on CasADi symbols, never by parsing strings.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+
+from ._persist import require
+from .exceptions import ModelFileError, ValidationError
+
+__all__ = ["PolynomialTerms", "fit_polynomial"]
+
+
+class PolynomialTerms:
+    """A fitted polynomial in ``(x, g)`` of one axis: ``sum_j coef_j x**p_j g**q_j``.
+
+    ``powers`` (J, 2) integer exponents of ``(x, g)`` (pysindy's ``feature_library.powers_``),
+    ``coef`` (J,).
+    """
+
+    __slots__ = ("coef", "names", "powers")
+
+    def __init__(self, powers: Any, coef: Any, names: tuple[str, str] = ("x", "g")) -> None:
+        self.powers = np.asarray(powers, dtype=int).reshape(-1, 2)
+        self.coef = np.asarray(coef, dtype=float).reshape(-1)
+        if self.coef.shape[0] != self.powers.shape[0] or np.any(self.powers < 0):
+            raise ValidationError(
+                f"powers, coef: {self.powers.shape[0]} terms but {self.coef.shape[0]} coefficients"
+            )
+        self.names = names
+
+    def __call__(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.broadcast(x, g).shape)
+        for (p, q), c in zip(self.powers, self.coef, strict=True):
+            if c != 0.0:
+                out = out + c * x**p * g**q
+        return out
+
+    def derivative_x(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.broadcast(x, g).shape)
+        for (p, q), c in zip(self.powers, self.coef, strict=True):
+            if c != 0.0 and p > 0:
+                out = out + c * p * x ** (p - 1) * g**q
+        return out
+
+    def casadi(self, x: Any, g: Any, coef: Any) -> Any:
+        """The polynomial on CasADi ``x``, ``g`` with coefficients ``coef`` (J,), symbolic or numeric."""
+        out = 0
+        for j, (p, q) in enumerate(self.powers):
+            out = out + coef[j] * x ** int(p) * g ** int(q)
+        return out
+
+    def term_names(self) -> list[str]:
+        out = []
+        for p, q in self.powers:
+            parts = [f"{n}^{e}" if e > 1 else n for n, e in zip(self.names, (p, q), strict=True) if e > 0]
+            out.append(" ".join(parts) if parts else "1")
+        return out
+
+    def active(self) -> list[str]:
+        return [n for n, c in zip(self.term_names(), self.coef, strict=True) if c != 0.0]
+
+    def format(self, precision: int = 4) -> str:
+        items = [
+            f"{c:+.{precision}g}" + ("" if n == "1" else f" {n}")
+            for n, c in zip(self.term_names(), self.coef, strict=True)
+            if c != 0.0
+        ]
+        text = " ".join(items) if items else "0"
+        return text[1:] if text.startswith("+") else text
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"powers": self.powers.tolist(), "coef": self.coef.tolist(), "names": list(self.names)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str) -> PolynomialTerms:
+        try:
+            return cls(
+                require(d, "powers", source), require(d, "coef", source), tuple(d.get("names", ("x", "g")))
+            )
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ModelFileError):
+                raise
+            raise ModelFileError(f"{source}: malformed polynomial terms ({exc})") from None
+
+
+def fit_polynomial(
+    x: np.ndarray,
+    t: np.ndarray,
+    target: np.ndarray,
+    u: np.ndarray,
+    degree: int,
+    optimizer_kw: dict[str, Any],
+    names: tuple[str, str],
+) -> PolynomialTerms:
+    """The one seam to pysindy: SSR on a polynomial library of (x, u), goal as control input."""
+    import pysindy as ps
+
+    library = ps.PolynomialLibrary(degree=degree, include_bias=True)
+    model = ps.SINDy(optimizer=ps.SSR(**optimizer_kw), feature_library=library)
+    with warnings.catch_warnings():
+        # Discrete goal values make powers of g collinear with the bias; SSR removes them.
+        warnings.simplefilter("ignore")
+        model.fit(
+            x.reshape(-1, 1), t=t, x_dot=target.reshape(-1, 1), u=u.reshape(-1, 1), feature_names=list(names)
+        )
+    powers = np.asarray(model.feature_library.powers_)
+    coef = np.asarray(model.coefficients())[0]
+    if powers.shape[0] != coef.shape[0]:  # pragma: no cover - a pysindy change
+        raise RuntimeError("pysindy returned coefficients that do not match its library's powers_")
+    return PolynomialTerms(powers, coef, names)
