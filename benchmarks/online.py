@@ -7,7 +7,7 @@ the cost at that length. A constant-cost method has ratio median(T_max) / median
 (target <= 1.5).
 
 The paper's method, in the same run: at every new sample, refit pysindy's SSR
-(``psychic.sindy._fit_sindy``, the seam the offline ``SindyOperator`` uses) on the whole prefix
+(``psychic.polynomial.fit_polynomial``, the seam the offline ``SindyOperator`` uses) on the whole prefix
 for each Kramers-Moyal coefficient M1, M2, M4, M6 of each axis (the paper fits every KM
 coefficient by SINDy; our update yields the same terms: drift, diffusion, jump rate and
 variance), with the online stream's goal track as the control input. Also printed: the drift
