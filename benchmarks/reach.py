@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 
 import psychic
+from psychic import ReachSet, reachability, reachability_naive
 from psychic.linear import LinearOperator
-from psychic.reachability import ReachSet, reachability, reachability_naive
 
 X_S = np.array([0.0, 0.0, 0.25])
 GOALS = np.array([[0.30, 0.25, 0.05], [-0.25, -0.20, 0.12]])

@@ -27,7 +27,8 @@ from .loading import load_model
 from .nll import NLLOperator
 from .online import Belief, OnlineInference
 from .operator import OperatorModel, Rollout, Terms, Transition
-from .reachability import Coverage, ReachSet, coverage, reachability, reachability_naive
+from .reach_set import ReachSet
+from .reachability import Coverage, coverage, reachability, reachability_naive
 from .settle import settledness
 from .sindy import SindyOperator
 from .study import StudyResult, make_cohort, run_study
