@@ -20,8 +20,9 @@ from .exceptions import (
 from .goal_dynamics import GoalDynamicsFit, fit_goal_dynamics
 from .goal_metrics import BayesianGoalFilter, BayesianGoalPosterior, GoalMetrics, goal_metrics
 from .goals import GOAL_MODES, GoalTracker
+from .jump_law import jump_parameters
 from .jumps import JumpDetector, QRatio, q_ratio
-from .kramers_moyal import KMSummary, KramersMoyal, jump_parameters
+from .kramers_moyal import KMSummary, KramersMoyal
 from .linear import JumpDiffusionParams, LinearOperator
 from .loading import load_model
 from .nll import NLLOperator

@@ -38,7 +38,7 @@ lambda from a tiny noisy sigma_b.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -47,9 +47,10 @@ from ._mixture import fit_jump_mixture, fit_local_mixture, no_jump_fit
 from ._validation import as_choice, as_int, as_positive, check_fitted
 from ._windows import window_bounds, window_sum
 from .exceptions import ValidationError
+from .jump_law import jump_parameters
 from .trajectory import Trajectory, check_trajectory
 
-__all__ = ["KMSummary", "KramersMoyal", "jump_parameters"]
+__all__ = ["KMSummary", "KramersMoyal"]
 
 
 class KMSummary(NamedTuple):
@@ -101,67 +102,6 @@ def _cumulants(s: _Sums) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
         gamma = np.where(per_step_k2 > 0, per_step_k4 / np.maximum(per_step_k2, 1e-300) ** 2, 0.0)
         z = gamma / np.sqrt(24.0 / np.maximum(n, 1))
     return c2, c4, c6, z
-
-
-class _Ops(NamedTuple):
-    """Elementwise operations of one array backend, so eq 8–9 is written once for numpy and CasADi."""
-
-    where: Any
-    maximum: Any
-    minimum: Any
-    both: Any
-    finite: Any
-
-
-_NUMPY_OPS = _Ops(
-    np.where, np.maximum, np.minimum, np.logical_and, lambda v: np.where(np.isfinite(v), v, 0.0)
-)
-
-
-def _casadi_ops() -> _Ops:
-    import casadi as ca
-
-    return _Ops(ca.if_else, ca.fmax, ca.fmin, ca.logic_and, lambda v: v)
-
-
-def jump_parameters(
-    m2: Any,
-    m4: Any,
-    m6: Any,
-    *,
-    jump_var: Any = None,
-    min_jump_var: Any = 0.0,
-    max_rate: float = np.inf,
-    floor: float = 1e-12,
-    backend: str = "numpy",
-) -> tuple[Any, Any, Any]:
-    """Eq 8–9 with every division guarded: returns ``(jump_var, jump_rate, diffusion)``.
-
-    ``sigma_b² = M6 / (5 M4)``, ``lambda = M4 / (3 sigma_b⁴)``, ``sigma² = M2 - lambda sigma_b²``.
-    ``M4 <= 0`` (or ``M6 <= 0``) means no identifiable jumps: ``lambda = sigma_b² = 0``.
-    A given ``jump_var`` (pooled) replaces ``M6 / (5 M4)``. ``min_jump_var`` and ``max_rate``
-    bound the jumps to what is identifiable (larger than a step's noise, rarer than every step);
-    ``sigma² >= floor``. ``backend="casadi"`` evaluates the same formulas on CasADi expressions
-    (the SINDy model's symbolic twin).
-    """
-    if backend == "casadi":
-        ops = _casadi_ops()
-    else:
-        ops = _NUMPY_OPS
-        m2, m4, m6 = np.asarray(m2, float), np.asarray(m4, float), np.asarray(m6, float)
-    # Each division only sees a denominator that is positive where its result is used.
-    if jump_var is None:
-        ok = ops.both(m4 > 0, m6 > 0)
-        jv = ops.where(ok, m6 / (5.0 * ops.where(ok, m4, 1.0)), 0.0)
-    else:
-        jv = ops.where(m4 > 0, jump_var, 0.0)
-    jv = ops.where(jv > 0, ops.maximum(jv, min_jump_var), 0.0)
-    pos = jv > 0
-    safe = ops.where(pos, jv, 1.0)
-    lam = ops.where(pos, m4 / (3.0 * safe * safe), 0.0)
-    lam = ops.minimum(ops.maximum(ops.finite(lam), 0.0), max_rate)
-    jv = ops.where(lam > 0, jv, 0.0)
-    return jv, lam, ops.maximum(m2 - lam * jv, floor)
 
 
 class KramersMoyal(Estimator):

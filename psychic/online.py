@@ -38,7 +38,8 @@ from ._validation import as_array, as_choice, as_int, as_positive
 from .belief import Belief
 from .exceptions import ValidationError
 from .goals import DEFAULT_XI, GOAL_MODES, check_xi, goal_label, goal_step, goal_weights
-from .kramers_moyal import KMSummary, jump_parameters
+from .jump_law import jump_parameters
+from .kramers_moyal import KMSummary
 from .linear import LinearOperator
 from .online_jumps import StreamingJumpTest
 from .online_nll import StreamingNLL

@@ -31,7 +31,7 @@ from ._mixture import fit_jump_mixture, no_jump_fit
 from ._persist import read_model, require, write_model
 from ._validation import as_array, as_choice, as_int, check_fitted
 from .exceptions import InsufficientDataError, ModelFileError, ValidationError
-from .kramers_moyal import jump_parameters
+from .jump_law import jump_parameters
 from .operator import OperatorModel, Terms
 from .polynomial import PolynomialTerms, fit_polynomial
 from .trajectory import Trajectory, check_trajectory
