@@ -1,4 +1,4 @@
-"""pysindy's SSR from the normal equations, for streaming SINDy fits (DESIGN §3, "Online").
+"""pysindy's SSR from the normal equations, for streaming SINDy fits.
 
 :func:`ssr_normal` reproduces ``pysindy.SSR`` (pysindy 2.1, scikit-learn's ``ridge_regression``
 and ``LinearRegression``) for one target using only the sums ``G = Θᵀ Θ``, ``r = Θᵀ y``,
@@ -22,7 +22,7 @@ What pysindy does, step by step, and how it is mirrored here:
    stops when one term is left. From the sums, ``‖y − Θw‖² = yy − 2 wᵀr + wᵀGw`` and
    ``cond(Θ) = sqrt(cond(G))``; from the QR factor (below), ``‖R w − z‖² + ρ²`` and ``cond(R)``.
 4. Selection: with ``kappa`` the smallest recorded error wins, else the elbow of
-   ``_ind_inflection`` (largest ratio of consecutive errors, counted from the sparsest model).
+   ``ind_inflection`` (largest ratio of consecutive errors, counted from the sparsest model).
    **pysindy quirk (mirrored):** ``history_[0]`` is the very array SSR then keeps editing in place,
    so when the elbow picks the *full* model pysindy actually returns the *last* (sparsest)
    iterate. ``pysindy_history_alias=False`` returns the full model instead.
@@ -75,12 +75,22 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["NormalEquations", "polynomial_features", "polynomial_powers", "ssr_normal"]
+__all__ = [
+    "LSTSQ_COND",
+    "SUPPORT_TOL",
+    "NormalEquations",
+    "ind_inflection",
+    "lstsq",
+    "polynomial_features",
+    "polynomial_powers",
+    "ridge",
+    "ssr_normal",
+]
 # ssr_normal_many (many targets at once, and a scalar path for small libraries): _ssr_batch.py
 
 _SVD_CUT = 1e-15  # scikit-learn's _solve_svd: singular values kept if s > 1e-15
-_LSTSQ_COND = 1e-6  # LinearRegression(tol=1e-6) -> scipy.linalg.lstsq(cond=1e-6)
-_SUPPORT_TOL = 1e-14  # BaseOptimizer.fit: ind_ = |coef_| > 1e-14
+LSTSQ_COND = 1e-6  # LinearRegression(tol=1e-6) -> scipy.linalg.lstsq(cond=1e-6)
+SUPPORT_TOL = 1e-14  # BaseOptimizer.fit: ind_ = |coef_| > 1e-14
 
 
 def polynomial_powers(degree: int) -> np.ndarray:
@@ -114,7 +124,7 @@ def polynomial_features(x: Any, u: Any, powers: Any) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- the solver
-def _ridge(gram: np.ndarray, rhs: np.ndarray, alpha: float) -> np.ndarray:
+def ridge(gram: np.ndarray, rhs: np.ndarray, alpha: float) -> np.ndarray:
     """scikit-learn's ridge_regression (solver "cholesky", "svd" fallback) from the normal equations."""
     a = gram + alpha * np.eye(gram.shape[0])
     try:
@@ -131,18 +141,18 @@ def _ridge(gram: np.ndarray, rhs: np.ndarray, alpha: float) -> np.ndarray:
         return v @ (d * (v.T @ rhs))
 
 
-def _lstsq(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+def lstsq(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Minimum-norm least squares with lstsq's cut ``s > 1e-6 s_max`` (i.e. ``λ > 1e-12 λ_max``)."""
     lam, v = np.linalg.eigh(gram)
     top = lam[-1] if lam.size else 0.0
     if top <= 0.0:
         return np.zeros_like(rhs)
-    keep = lam > (_LSTSQ_COND**2) * top
+    keep = lam > (LSTSQ_COND**2) * top
     return v[:, keep] @ ((v[:, keep].T @ rhs) / lam[keep])
 
 
-def _ind_inflection(err_descending: np.ndarray) -> int:
-    """pysindy.optimizers.ssr._ind_inflection."""
+def ind_inflection(err_descending: np.ndarray) -> int:
+    """pysindy.optimizers.ssr.ind_inflection."""
     if np.any(err_descending == 0):
         return int(np.argmin(err_descending))
     return int(np.argmax(err_descending[:-1] / err_descending[1:])) + 1
@@ -215,7 +225,7 @@ def ssr_normal(
         l0_penalty = 0.0
 
     def ridge(active: np.ndarray) -> np.ndarray:
-        return _ridge(gram[np.ix_(active, active)], rhs[active], alpha)
+        return ridge(gram[np.ix_(active, active)], rhs[active], alpha)
 
     def sub_rss(active: np.ndarray, w: np.ndarray) -> float:
         if factor is not None:
@@ -260,18 +270,18 @@ def ssr_normal(
     if kappa is not None:
         best = int(np.argmin(errors_arr))
     else:
-        best = len(errors_arr) - 1 - _ind_inflection(errors_arr[::-1])
+        best = len(errors_arr) - 1 - ind_inflection(errors_arr[::-1])
     coef = history[best]
 
     if unbias:
-        support = np.abs(coef) > _SUPPORT_TOL
+        support = np.abs(coef) > SUPPORT_TOL
         coef = np.zeros(p)
         if support.any():
             idx = np.flatnonzero(support)
             if factor is not None:
-                coef[idx] = np.linalg.lstsq(r_theta[:, idx], z, rcond=_LSTSQ_COND)[0]
+                coef[idx] = np.linalg.lstsq(r_theta[:, idx], z, rcond=LSTSQ_COND)[0]
             else:
-                coef[idx] = _lstsq(gram[np.ix_(idx, idx)], rhs[idx])
+                coef[idx] = lstsq(gram[np.ix_(idx, idx)], rhs[idx])
     if normalize_columns:
         coef = coef / norms
     return coef

@@ -1,4 +1,4 @@
-"""Every example runs with --smoke (STYLE habit 13)."""
+"""Every example runs with --smoke."""
 
 import importlib.util
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Packaging guard rails (DESIGN §1, STYLE habit 8): a light import, an explicit public API, the
+"""Packaging guard rails: a light import, an explicit public API, the
 ``control/`` and ``sim/`` directories installed only as ``psychic.control`` and ``psychic.sim``,
 a wheel that holds them under ``psychic/``, and the console script.
 """
@@ -22,7 +22,7 @@ import psychic
 
 REPO = Path(__file__).resolve().parents[1]
 HEAVY = ("mujoco", "rerun", "casadi", "pyod", "matplotlib", "pandas")
-# Names of DESIGN §2 that exist today; the rest join as their modules land.
+# The public names of the core.
 CONTRACT = (
     "Trajectory",
     "load_trajectory",

@@ -1,6 +1,6 @@
-"""Property tests (STYLE habit 11): any input either works or raises a PsychicError; nothing is NaN.
+"""Property tests: any input either works or raises a PsychicError; nothing is NaN.
 
-The validators are checked against an independent statement of the contract (DESIGN §2, §6); the
+The validators are checked against an independent statement of the contract; the
 estimators on random valid trajectories with irregular sampling, zero increments, jumps, reaching
 motion and quantisation, where every learned array must be finite and within its range.
 """
@@ -100,7 +100,7 @@ def constructor_inputs(draw):
 
 
 def contract_accepts(t, x, goals) -> bool:
-    """DESIGN §2/§6 written independently of the implementation: what Trajectory must accept."""
+    """The contract written independently of the implementation: what Trajectory must accept."""
     t, x = np.asarray(t, dtype=float), np.asarray(x, dtype=float)
     if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0):
         return False
