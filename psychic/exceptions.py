@@ -13,6 +13,7 @@ __all__ = [
     "ModelFileError",
     "NotFittedError",
     "PsychicError",
+    "RecordingError",
     "SimulationError",
     "SolverError",
     "ValidationError",
@@ -45,3 +46,7 @@ class SolverError(PsychicError, RuntimeError):
 
 class SimulationError(PsychicError, RuntimeError):
     """The physics simulation became invalid: a MuJoCo warning, a non-finite or runaway state."""
+
+
+class RecordingError(PsychicError, RuntimeError):
+    """A recording could not be written or read back (missing, empty, not an ``.rrd``)."""

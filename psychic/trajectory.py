@@ -250,9 +250,17 @@ def load_trajectory(
     """Read a trajectory written by :func:`save_trajectory` or by hand.
 
     A CSV needs a header ``t,<axis>,<axis>...``; goals come from the sidecar ``<stem>.goals.json``
-    when it exists, or from ``goals`` (which takes precedence).
+    when it exists, or from ``goals`` (which takes precedence). A Rerun recording (``.rrd``)
+    gives back the hand track embedded in it (:func:`psychic.record.read_trajectory`).
     """
     p = Path(path)
+    if p.suffix.lower() == ".rrd":
+        from .record import read_trajectory  # imports rerun, so only for .rrd files
+
+        if not p.exists():
+            raise ValidationError(f"path: no such file {str(p)!r}")
+        traj = read_trajectory(p)
+        return traj if goals is None else traj.with_goals(goals)
     fmt = _format(p)
     if not p.exists():
         raise ValidationError(f"path: no such file {str(p)!r}")
