@@ -1,4 +1,13 @@
-"""Shared-control MPC, installed as ``psychic.control`` (see DESIGN §1 and §4)."""
+"""Shared-control MPC, installed as ``psychic.control``.
+
+The operator model's CasADi export rolls the hand forward over the horizon; a convex QP
+(OSQP, built once, values updated per step) tracks that prediction and, weighted by the
+arbitration level from the online belief, pulls toward the inferred goal; one safety gate
+with a fallback chain guards every command of every controller. Baselines from the
+shared-autonomy literature share the same ``step`` and gate.
+
+This package imports CasADi and OSQP; the core ``psychic`` does not.
+"""
 
 if __name__ != "psychic.control":  # pragma: no cover - exercised by a subprocess test
     raise ImportError(
@@ -6,3 +15,37 @@ if __name__ != "psychic.control":  # pragma: no cover - exercised by a subproces
         "install the project (pip install -e .) and use 'import psychic.control'. A top-level "
         "'control' would also shadow python-control."
     )
+
+from .arbitration import NO_JUMP, Arbitration, JumpMemory, arbitration, confidence_ramp
+from .base import Controller
+from .command import FALLBACKS, Command
+from .config import MPCConfig
+from .gate import Gate, Proposal
+from .limits import clip_command, operator_command
+from .mpc import SharedControlMPC
+from .operator_dynamics import OperatorDynamics, operator_function
+from .qp import QPData, QPStructure, build_qp, objective, qp_data
+
+__all__ = [
+    "FALLBACKS",
+    "NO_JUMP",
+    "Arbitration",
+    "Command",
+    "Controller",
+    "Gate",
+    "JumpMemory",
+    "MPCConfig",
+    "OperatorDynamics",
+    "Proposal",
+    "QPData",
+    "QPStructure",
+    "SharedControlMPC",
+    "arbitration",
+    "build_qp",
+    "clip_command",
+    "confidence_ramp",
+    "objective",
+    "operator_command",
+    "operator_function",
+    "qp_data",
+]

@@ -1,0 +1,89 @@
+"""The robot's limits applied to one command, and the commands every controller can fall back on.
+
+:func:`clip_command` is the last thing a command passes before it leaves a controller. Per
+axis it intersects the intervals of acceleration the limits allow, in order of priority:
+
+1. the actuator, ``|u| <= max_accel``;
+2. the speed after the step, ``|v + u dt| <= max_speed``;
+3. the workspace after the step, ``lo <= p + v dt + u dt²/2 <= hi``;
+4. the jerk, ``|u - u_prev| <= max_jerk dt``.
+
+A limit that cannot be met together with the ones above it (a robot already too fast, or
+outside the box) is met as nearly as they allow: the interval collapses to its end nearest
+the unreachable one. So ``|u| <= max_accel`` always holds, and the speed bound holds whenever
+it can be reached within one step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import MPCConfig
+
+__all__ = ["SANE_MAGNITUDE", "brake_command", "clip_command", "integrate", "operator_command", "sane"]
+
+#: Largest magnitude accepted from a sensor or a solver (metres, m/s, m/s²). OSQP's
+#: infeasibility certificates come back as ~2.1e9; nothing near that is a real state.
+SANE_MAGNITUDE = 1e6
+
+
+def sane(x: np.ndarray | None) -> bool:
+    """Finite and within :data:`SANE_MAGNITUDE` (NaN fails the comparison)."""
+    if x is None:
+        return False
+    x = np.asarray(x)
+    return x.size == 0 or bool(np.abs(x).max() <= SANE_MAGNITUDE)
+
+
+def _intersect(lo: float, hi: float, lo2: float, hi2: float) -> tuple[float, float]:
+    """[lo, hi] ∩ [lo2, hi2], or the end of [lo, hi] nearest [lo2, hi2] when they are disjoint."""
+    if hi2 < lo:
+        return lo, lo
+    if lo2 > hi:
+        return hi, hi
+    return max(lo, lo2), min(hi, hi2)
+
+
+def clip_command(
+    u: np.ndarray, p: np.ndarray, v: np.ndarray, u_prev: np.ndarray, config: MPCConfig
+) -> np.ndarray:
+    """``u`` (D,) clipped to the limits from state ``p``, ``v`` and the previous command ``u_prev``.
+
+    ``u`` must be finite; ``p``, ``v`` and ``u_prev`` finite and sane.
+    """
+    dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_accel_change
+    k = 2.0 / dt**2
+    lo_box, hi_box = config.workspace
+    out = np.empty(len(u))
+    # per axis in Python floats: D is 3, and a dozen float operations beat as many ufunc calls
+    for i, (ui, pi, vi, wi) in enumerate(
+        zip(u.tolist(), p.tolist(), v.tolist(), u_prev.tolist(), strict=True)
+    ):
+        lo, hi = _intersect(-a, a, (-vmax - vi) / dt, (vmax - vi) / dt)
+        drift = pi + vi * dt
+        lo, hi = _intersect(lo, hi, (lo_box[i] - drift) * k, (hi_box[i] - drift) * k)
+        lo, hi = _intersect(lo, hi, wi - j, wi + j)
+        out[i] = min(max(ui, lo), hi)
+    return out
+
+
+def operator_command(p: np.ndarray, v: np.ndarray, hand: np.ndarray, config: MPCConfig) -> np.ndarray:
+    """The operator's command: a PD acceleration toward the hand, ``kp (h - p) - kd v`` (m/s²)."""
+    return config.track_kp * (hand - p) - config.track_kd * v
+
+
+def brake_command(v: np.ndarray, config: MPCConfig) -> np.ndarray:
+    """Stop as fast as the limits allow: ``-v / dt``, which :func:`clip_command` then bounds."""
+    return -v / config.dt
+
+
+def integrate(p0: np.ndarray, v0: np.ndarray, accels: np.ndarray, dt: float) -> np.ndarray:
+    """Positions (K+1, D) of the double integrator from ``p0``, ``v0`` under ``accels`` (K, D)."""
+    out = np.empty((accels.shape[0] + 1, p0.shape[0]))
+    out[0] = p = p0
+    v = v0
+    for k, a in enumerate(accels):
+        p = p + v * dt + 0.5 * dt**2 * a
+        v = v + a * dt
+        out[k + 1] = p
+    return out

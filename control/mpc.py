@@ -1,0 +1,169 @@
+"""The shared-control MPC: track the operator's predicted hand, assist toward the believed goal.
+
+:class:`SharedControlMPC` builds everything once: the operator rollout as one CasADi function
+(:class:`~psychic.control.operator_dynamics.OperatorDynamics`), the QP's structure
+(:func:`~psychic.control.qp.build_qp`) and an OSQP solver on it. A step then only
+
+1. rolls the hand forward from its latest sample toward the belief's goal (mean and variance);
+   with the belief's online model when it shares the built structure (its coefficients are an
+   input of the function), else with the model the MPC was built with;
+2. sets the tracking weights from the rollout's variance and alpha from :func:`arbitration`;
+3. updates OSQP's vectors and ``P``'s values (never its pattern, never a new setup), warm
+   starts from the previous solution shifted by one step, and solves under the deadline;
+4. hands the solution to the gate (finite, sane, within the constraints, else a fallback).
+
+Because the hand's rollout does not depend on the robot's input, the problem is a convex QP.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .arbitration import NO_JUMP, arbitration
+from .base import Controller, no_assistance
+from .config import MPCConfig
+from .gate import Proposal
+from .inputs import StepInput
+from .limits import sane
+from .operator_dynamics import OperatorDynamics
+from .qp import QPData, QPStructure, build_qp, qp_data, split_solution, track_weights
+from .solver import OSQPSolver
+
+__all__ = ["LastProblem", "SharedControlMPC"]
+
+
+class LastProblem(NamedTuple):
+    """The previous step's QP values and OSQP's solution (None when no solve ran)."""
+
+    data: QPData
+    z: np.ndarray | None
+    status: str
+
+
+class SharedControlMPC(Controller):
+    """Model-predictive shared control on the operator model's rollout.
+
+    Parameters
+    ----------
+    model : OperatorModel
+        A fitted operator model with ``to_casadi`` (parametric preferred:
+        ``to_casadi(parametric=True)``, ``parameter_vector()``, ``casadi_structure()``).
+    config : MPCConfig, optional
+        Defaults: ``MPCConfig(n_axes=model.n_features_in_)``.
+
+    Attributes
+    ----------
+    qp : QPStructure — the fixed QP.
+    dynamics : OperatorDynamics — the operator rollout.
+    last_problem : LastProblem or None — the last step's QP data and solution (for tests and
+        the reference solve).
+    """
+
+    def __init__(self, model: Any, config: MPCConfig | None = None) -> None:
+        d = getattr(model, "n_features_in_", None)
+        if config is None:
+            config = MPCConfig(n_axes=d) if isinstance(d, (int, np.integer)) else MPCConfig()
+        if not isinstance(config, MPCConfig):
+            from psychic.exceptions import ValidationError
+
+            raise ValidationError(f"config: expected an MPCConfig, got {type(config).__name__}")
+        self.dynamics = OperatorDynamics(model, config.horizon, config.dt)
+        if self.dynamics.n_axes != config.n_axes:
+            from psychic.exceptions import ValidationError
+
+            raise ValidationError(
+                f"config: n_axes={config.n_axes} but the model has {self.dynamics.n_axes} axes; "
+                f"use MPCConfig(n_axes={self.dynamics.n_axes}, ...)"
+            )
+        self.model = model
+        self.qp: QPStructure = build_qp(config)
+        self._solver = OSQPSolver(self.qp, config)
+        self._lo, self._hi = config.workspace_lo, config.workspace_hi
+        super().__init__(config)
+
+    def _reset(self) -> None:
+        self._memory = NO_JUMP
+        self._z: np.ndarray | None = None  # last accepted solution, for the warm start
+        self._y: np.ndarray | None = None
+        self.last_problem: LastProblem | None = None
+
+    @property
+    def solver(self) -> OSQPSolver:
+        """The OSQP adapter (set up once)."""
+        return self._solver
+
+    # ------------------------------------------------------------------ step
+    def _propose(self, inp: StepInput) -> Proposal:
+        cfg = self.config
+        n, d = cfg.horizon, cfg.n_axes
+        followed = False
+        if not inp.state_ok:
+            self.last_problem = None
+            return Proposal(None, None, None, None, "invalid_state", False, False, 0.0, math.inf,
+                            no_assistance("invalid robot state"))  # fmt: skip
+        if inp.hand_ok:
+            arb = arbitration(inp.belief, cfg, hand=inp.hand, memory=self._memory, t=inp.t)
+            self._memory = arb.memory
+            goal = self._rollout_goal(inp)
+            params = None
+            model = getattr(inp.belief, "model", None) if inp.belief is not None else None
+            if model is not None:
+                params = self.dynamics.parameters_for(model)
+                followed = params is not None
+            mean, var = self.dynamics.rollout(inp.hand, goal, params)
+            if not (sane(mean) and sane(var)):  # a diverging model: hold the hand instead
+                mean = np.repeat(inp.hand[None, :], n + 1, axis=0)
+                var = np.zeros((n + 1, d))
+                followed = False
+            rollout = mean
+            target = np.clip(mean[1:], self._lo, self._hi)
+            weights = track_weights(var[1:], cfg)
+        else:
+            # no operator input: hold the current position, no assistance
+            arb = no_assistance(f"no operator input (hand {inp.hand_fault})")
+            if inp.belief is not None:  # keep the jump memory current
+                self._memory = arbitration(inp.belief, cfg, memory=self._memory, t=inp.t).memory
+            rollout = np.repeat(inp.p[None, :], n + 1, axis=0)
+            target = rollout[1:]
+            weights = np.full((n, d), cfg.track_weight)
+        data = qp_data(self.qp, inp.p, inp.v, self.previous_command, target, weights, arb.alpha, arb.goal)
+        if not self._solver.update(data):
+            self.last_problem = LastProblem(data, None, "invalid_data")
+            return Proposal(
+                None, None, None, rollout, "invalid_data", False, False, 0.0, math.inf, arb, followed
+            )
+        self._solver.warm_start(self._shifted(self._z), self._y if self._z is not None else None)
+        res = self._solver.solve()
+        self.last_problem = LastProblem(data, res.z, res.status)
+        z = res.z
+        if not sane(z):
+            self._z = self._y = None
+            return Proposal(None, None, None, rollout, res.status, res.acceptable, res.inaccurate,
+                            res.run_time, math.inf, arb, followed)  # fmt: skip
+        viol = self._violation(z, data)
+        plan, _, accels = split_solution(self.qp, z, inp.p)
+        ok = res.acceptable and viol <= cfg.bound_tol
+        self._z, self._y = (z, res.y) if ok else (None, None)
+        return Proposal(accels[0].copy(), accels, plan, rollout, res.status, res.acceptable, res.inaccurate,
+                        res.run_time, viol, arb, followed)  # fmt: skip
+
+    def _rollout_goal(self, inp: StepInput) -> np.ndarray:
+        """The goal the operator's rollout heads for: the belief's, else the hand itself."""
+        g = getattr(inp.belief, "goal", None) if inp.belief is not None else None
+        try:
+            g = np.asarray(g, dtype=float)
+        except (TypeError, ValueError):
+            return inp.hand
+        return g if g.shape == inp.hand.shape and sane(g) else inp.hand
+
+    def _violation(self, z: np.ndarray, data: QPData) -> float:
+        """Largest violation of ``l <= A z <= u``."""
+        az = self.qp.A @ z
+        return float(max(np.max(data.l - az), np.max(az - data.u), 0.0))
+
+    def _shifted(self, z: np.ndarray | None) -> np.ndarray | None:
+        """The previous solution one step on (last step repeated): the warm start."""
+        return None if z is None else z[self.qp.shift_index]

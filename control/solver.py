@@ -1,0 +1,93 @@
+"""The one seam to OSQP: set up once, then update values, warm start and solve.
+
+OSQP facts this adapter handles so nothing else has to:
+
+- Statuses are compared as ``osqp.SolverStatus`` members, never as integers.
+- An infeasible problem returns ``x`` of ~2.1e9 (not NaN): the caller's gate must check values,
+  and this adapter never reports such a status as solved.
+- NaN in ``q`` or ``l`` is not validated by OSQP, and ``update()`` with ``l > u`` prints an
+  error, raises nothing and keeps the previous bounds. :meth:`OSQPSolver.update` therefore
+  checks finiteness and ``l <= u`` itself and refuses the data (returns False) instead.
+- ``time_limit`` is the deadline; OSQP reads 0 as "no limit", so the config requires > 0.
+- An ``osqp.OSQP`` object cannot be pickled: build one per process.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .config import MPCConfig
+from .qp import QPData, QPStructure
+
+__all__ = ["OSQPSolver", "SolveResult"]
+
+
+class SolveResult(NamedTuple):
+    """``z`` the primal solution (a copy), ``status`` OSQP's status string, ``acceptable``
+    (SOLVED, or SOLVED_INACCURATE when allowed), ``inaccurate``, ``run_time`` OSQP's own (s)."""
+
+    z: np.ndarray
+    y: np.ndarray
+    status: str
+    acceptable: bool
+    inaccurate: bool
+    run_time: float
+
+
+class OSQPSolver:
+    """OSQP set up once on a :class:`~psychic.control.qp.QPStructure`; values updated per step."""
+
+    def __init__(self, qp: QPStructure, config: MPCConfig) -> None:
+        import osqp
+
+        self._osqp = osqp
+        self.qp = qp
+        self.accept_inaccurate = config.accept_inaccurate
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            qp.P, np.zeros(qp.P.shape[0]), qp.A, qp.l, qp.u,
+            eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
+            time_limit=config.deadline_s, polishing=True, warm_starting=True, verbose=False,
+        )  # fmt: skip
+        self._Px = qp.P.data.copy()
+        self._solved = {osqp.SolverStatus.OSQP_SOLVED}
+        self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+
+    @staticmethod
+    def valid(data: QPData) -> bool:
+        """Finite ``Px`` and ``q``, ``l <= u`` (a NaN bound fails the comparison): what OSQP
+        does not check, or checks and then ignores."""
+        return bool(np.isfinite(data.Px).all() and np.isfinite(data.q).all() and (data.l <= data.u).all())
+
+    def update(self, data: QPData) -> bool:
+        """Load ``data``; False (nothing loaded) when it is not :meth:`valid`."""
+        if not self.valid(data):
+            return False
+        if np.array_equal(data.Px, self._Px):
+            self._solver.update(q=data.q, l=data.l, u=data.u)
+        else:
+            self._solver.update(q=data.q, l=data.l, u=data.u, Px=data.Px)
+            self._Px = data.Px.copy()
+        return True
+
+    def warm_start(self, z: np.ndarray | None, y: np.ndarray | None = None) -> None:
+        """Start the next solve at ``z`` (and duals ``y``); zeros when None."""
+        n, m = self.qp.P.shape[0], self.qp.A.shape[0]
+        self._solver.warm_start(x=np.zeros(n) if z is None else z, y=np.zeros(m) if y is None else y)
+
+    def set_time_limit(self, seconds: float) -> None:
+        """Change the deadline (s, > 0)."""
+        self._solver.update_settings(time_limit=float(seconds))
+
+    def solve(self) -> SolveResult:
+        res = self._solver.solve(raise_error=False)
+        status = self._osqp.SolverStatus(res.info.status_val)
+        inaccurate = status == self._inaccurate
+        acceptable = status in self._solved or (inaccurate and self.accept_inaccurate)
+        name = status.name.removeprefix("OSQP_").lower()
+        return SolveResult(
+            np.array(res.x, dtype=float), np.array(res.y, dtype=float), name, acceptable, inaccurate,
+            float(res.info.run_time),
+        )  # fmt: skip
