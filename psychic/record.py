@@ -13,8 +13,8 @@ a recording that was not written is an error (:class:`psychic.exceptions.Recordi
 
 A :class:`psychic.Trajectory` embedded with :meth:`Recording.trajectory` is stored exactly
 (float64 columns, not the float32 of ``Points3D``) on ``TRAJECTORY_ENTITY`` with its goals,
-name, axes and metadata, so :func:`read_trajectory` (and ``psychic.load_trajectory("x.rrd")``)
-gives it back bit for bit.
+name, axes and metadata, so ``psychic.load_trajectory("x.rrd")`` (on
+:func:`read_trajectory_fields`) gives it back bit for bit.
 
 Reading uses ``rerun.chunk.RrdReader``: :func:`read_recording` gathers each entity's chunks
 into one pandas table (temporal rows) and its static row.
@@ -33,7 +33,6 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .exceptions import RecordingError, ValidationError
-from .trajectory import Trajectory
 
 __all__ = [
     "MAGIC",
@@ -41,10 +40,11 @@ __all__ = [
     "TRAJECTORY_ENTITY",
     "Recording",
     "RecordingContents",
+    "TrajectoryFields",
     "default_blueprint",
     "read_recording",
     "read_summary",
-    "read_trajectory",
+    "read_trajectory_fields",
     "verify_recording",
 ]
 
@@ -63,13 +63,9 @@ def default_blueprint(
 
     right = [rrb.TimeSeriesView(origin=f"/{s}", name=s.split("/")[-1]) for s in series]
     right.append(rrb.TextLogView(origin=f"/{events}", name="events"))
+    view = rrb.Spatial3DView(origin=f"/{scene}", name="scene")
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin=f"/{scene}", name="scene"),
-            rrb.Vertical(*right),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
+        rrb.Horizontal(view, rrb.Vertical(*right), column_shares=[3, 2]), collapse_panels=True
     )
 
 
@@ -90,13 +86,8 @@ class Recording:
     """
 
     def __init__(
-        self,
-        path: str | os.PathLike[str],
-        *,
-        recording_id: str,
-        application_id: str = "psychic",
-        blueprint: Any = None,
-    ) -> None:
+        self, path: Any, *, recording_id: str, application_id: str = "psychic", blueprint: Any = None
+    ):
         import rerun as rr
 
         if not isinstance(recording_id, str) or not recording_id:
@@ -128,10 +119,7 @@ class Recording:
         steps = np.asarray(steps, dtype=np.int64)
         if t.ndim != 1 or steps.shape != t.shape:
             raise ValidationError(f"t, steps: expected two (n,) arrays, got {t.shape} and {steps.shape}")
-        return [
-            self._rr.TimeColumn("step", sequence=steps),
-            self._rr.TimeColumn("sim_time", duration=t),
-        ]
+        return [self._rr.TimeColumn("step", sequence=steps), self._rr.TimeColumn("sim_time", duration=t)]
 
     def _send(self, entity: str, t: Any, steps: Any, columns: Any) -> None:
         self._stream.send_columns(entity, indexes=self._index(t, steps), columns=columns, strict=True)
@@ -141,13 +129,7 @@ class Recording:
 
     # ------------------------------------------------------------ static data
     def boxes(
-        self,
-        entity: str,
-        centers: Any,
-        half_sizes: Any,
-        *,
-        labels: Sequence[str] | None = None,
-        colors: Any = None,
+        self, entity: str, centers: Any, half_sizes: Any, *, labels: Any = None, colors: Any = None
     ) -> None:
         """Fixed boxes (m), e.g. a table."""
         self._log_static(
@@ -155,13 +137,7 @@ class Recording:
         )
 
     def points(
-        self,
-        entity: str,
-        positions: Any,
-        *,
-        radii: Any = None,
-        labels: Sequence[str] | None = None,
-        colors: Any = None,
+        self, entity: str, positions: Any, *, radii: Any = None, labels: Any = None, colors: Any = None
     ) -> None:
         """Fixed points (m), e.g. the known goals."""
         self._log_static(
@@ -179,14 +155,7 @@ class Recording:
 
     # ---------------------------------------------------------- time series
     def series(
-        self,
-        entity: str,
-        t: Any,
-        steps: Any,
-        values: Any,
-        *,
-        names: Sequence[str] | None = None,
-        colors: Any = None,
+        self, entity: str, t: Any, steps: Any, values: Any, *, names: Any = None, colors: Any = None
     ) -> None:
         """Scalar series: ``values`` (n,) or (n, k), one line per column, in one bulk send."""
         v = np.asarray(values, dtype=float)
@@ -200,11 +169,8 @@ class Recording:
         self, entity: str, t: Any, steps: Any, positions: Any, *, radius: float = 0.01, color: Any = None
     ) -> None:
         """One moving point (n, 3) m."""
-        pos = np.asarray(positions, dtype=float).reshape(-1, 3)
-        self._send(entity, t, steps, self._rr.Points3D.columns(positions=pos))
-        self._log_static(
-            entity, self._rr.Points3D.from_fields(radii=radius, colors=color)
-        )  # radius: never empty
+        pos = np.asarray(positions, dtype=float).reshape(-1, 1, 3)
+        self.point_sets(entity, t, steps, pos, radius=radius, color=color)
 
     def point_sets(
         self,
@@ -253,9 +219,10 @@ class Recording:
         cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
         self._send(entity, t, steps, self._rr.AnyValues.columns(**cols))
 
-    def trajectory(self, traj: Trajectory, steps: Any = None, *, entity: str = TRAJECTORY_ENTITY) -> None:
-        """Embed ``traj`` exactly (t, one float64 column per axis; goals, name, axes, meta static)."""
-        if not isinstance(traj, Trajectory):
+    def trajectory(self, traj: Any, steps: Any = None, *, entity: str = TRAJECTORY_ENTITY) -> None:
+        """Embed a :class:`psychic.Trajectory` exactly (t, one float64 column per axis; goals,
+        name, axes and meta static)."""
+        if not all(hasattr(traj, a) for a in ("t", "x", "axes", "goals", "name", "meta", "n_samples")):
             raise ValidationError(f"traj: expected a Trajectory, got {type(traj).__name__}")
         steps = np.arange(traj.n_samples) if steps is None else steps
         self.columns(entity, traj.t, steps, t=traj.t, **{a: traj.x[:, i] for i, a in enumerate(traj.axes)})
@@ -382,8 +349,22 @@ def column(table: Any, name: str) -> np.ndarray:
     return np.array([np.asarray(c, dtype=float)[0] for c in table[name]], dtype=float)
 
 
-def read_trajectory(path: str | os.PathLike[str], *, entity: str = TRAJECTORY_ENTITY) -> Trajectory:
-    """The trajectory embedded by :meth:`Recording.trajectory`, exactly as written."""
+class TrajectoryFields(NamedTuple):
+    """The constructor arguments of the trajectory embedded in a recording."""
+
+    t: np.ndarray
+    x: np.ndarray
+    goals: Any
+    name: str
+    meta: dict[str, Any]
+    axes: tuple[str, ...]
+
+
+def read_trajectory_fields(
+    path: str | os.PathLike[str], *, entity: str = TRAJECTORY_ENTITY
+) -> TrajectoryFields:
+    """The trajectory embedded by :meth:`Recording.trajectory`, exactly as written
+    (``psychic.load_trajectory`` builds the :class:`psychic.Trajectory` from it)."""
     contents = read_recording(path)
     if entity not in contents.temporal or "header" not in contents.static.get(entity, {}):
         raise RecordingError(
@@ -396,15 +377,10 @@ def read_trajectory(path: str | os.PathLike[str], *, entity: str = TRAJECTORY_EN
             f"path: trajectory header schema {header.get('schema')!r}, expected {_HEADER_SCHEMA!r}"
         )
     table = contents.temporal[entity]
-    axes = header["axes"]
+    axes = tuple(header["axes"])
     x = np.column_stack([column(table, a) for a in axes])
-    return Trajectory(
-        column(table, "t"),
-        x,
-        goals=header.get("goals"),
-        name=header.get("name", ""),
-        meta=header.get("meta") or {},
-        axes=tuple(axes),
+    return TrajectoryFields(
+        column(table, "t"), x, header.get("goals"), header.get("name", ""), header.get("meta") or {}, axes
     )
 
 

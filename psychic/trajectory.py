@@ -251,16 +251,16 @@ def load_trajectory(
 
     A CSV needs a header ``t,<axis>,<axis>...``; goals come from the sidecar ``<stem>.goals.json``
     when it exists, or from ``goals`` (which takes precedence). A Rerun recording (``.rrd``)
-    gives back the hand track embedded in it (:func:`psychic.record.read_trajectory`).
+    gives back the trajectory embedded in it (:func:`psychic.record.read_trajectory_fields`).
     """
     p = Path(path)
     if p.suffix.lower() == ".rrd":
-        from .record import read_trajectory  # imports rerun, so only for .rrd files
+        from .record import read_trajectory_fields  # imports rerun, so only for .rrd files
 
         if not p.exists():
             raise ValidationError(f"path: no such file {str(p)!r}")
-        traj = read_trajectory(p)
-        return traj if goals is None else traj.with_goals(goals)
+        f = read_trajectory_fields(p)
+        return Trajectory(f.t, f.x, f.goals if goals is None else goals, f.name, f.meta, f.axes)
     fmt = _format(p)
     if not p.exists():
         raise ValidationError(f"path: no such file {str(p)!r}")

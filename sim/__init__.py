@@ -1,4 +1,9 @@
-"""MuJoCo simulation of the shared-control loop, installed as ``psychic.sim`` (DESIGN §1, §5)."""
+"""MuJoCo simulation of the shared-control loop, installed as ``psychic.sim``.
+
+Scenes (a table, goals and a Cartesian end-effector built in code), the closed-loop simulated
+operator, the episode loop with online inference and a controller of ``psychic.control``, and
+the Rerun recording of each episode. Imports MuJoCo and Rerun only when they are used.
+"""
 
 if __name__ != "psychic.sim":  # pragma: no cover - exercised by a subprocess test
     raise ImportError(

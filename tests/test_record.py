@@ -15,7 +15,6 @@ from psychic.record import (
     Recording,
     read_recording,
     read_summary,
-    read_trajectory,
     verify_recording,
 )
 
@@ -71,7 +70,7 @@ def test_recording_is_a_verified_rrd_with_the_entities_and_exact_trajectory(tmp_
     np.testing.assert_array_equal(events["step"].to_numpy(), [3, 9])
     reach = contents.temporal["world/reach"]
     assert [len(c) for c in reach["Points3D:positions"]] == [4, 6]
-    back = read_trajectory(path)
+    back = psychic.load_trajectory(path)
     assert back == traj  # t, x, goals, name, axes and meta bit for bit
     assert read_summary(path) == {"success": True, "time_to_goal": 2.5}
 
@@ -108,7 +107,7 @@ def test_non_rrd_files_are_refused(tmp_path):
     empty = tmp_path / "empty.rrd"
     empty.write_bytes(b"")
     with pytest.raises(RecordingError, match="empty"):
-        read_trajectory(empty)
+        psychic.load_trajectory(empty)
     with pytest.raises(RecordingError, match="was not written"):
         read_recording(tmp_path / "nothing.rrd")
 
@@ -118,7 +117,7 @@ def test_recording_without_a_trajectory_says_what_it_holds(tmp_path):
     with Recording(path, recording_id="bare") as rec:
         rec.points("world/goals", psychic.default_goals(3))
     with pytest.raises(RecordingError, match="no trajectory at entity 'episode/hand'.*world/goals"):
-        read_trajectory(path)
+        psychic.load_trajectory(path)
     with pytest.raises(RecordingError, match="no summary"):
         read_summary(path)
 
