@@ -11,6 +11,9 @@ propagated form of :mod:`psychic.operator` (mean and variance integrated along t
 attenuated). Evaluation is in log space (log-sum-exp); the series runs at least to the smallest
 ``k`` whose Poisson tail mass is below ``tail`` (1e-12), and on while a term still adds more than
 ``tail`` relative to the sum at any evaluated point (the far tails need more jumps).
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

@@ -4,6 +4,9 @@
 track at the next sample on the four eq-13 terms along the dynamic goal's own path, with
 pysindy's SSR, re-integrating the path with each new fit; it reports the reference's one-step
 prediction RSS under equal and fitted weights.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ nearest to the hand (the baseline); ``"det"`` the known goal nearest to the dyna
 :func:`goal_step` and :class:`psychic.settle.SettledScore` are the per-sample core that the offline
 :class:`GoalTracker` and the streaming :class:`psychic.OnlineInference` share.
 :func:`psychic.goal_dynamics.fit_goal_dynamics` fits the xi by SINDy (paper Table II).
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

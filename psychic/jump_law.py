@@ -1,6 +1,10 @@
 """The jump parameters from the Kramers–Moyal moments (paper eq 8–9), written once for numpy and
 CasADi: the KM estimator, the online inference and the SINDy model's numpy and symbolic terms
-all call :func:`jump_parameters`."""
+all call :func:`jump_parameters`.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
+"""
 
 from __future__ import annotations
 

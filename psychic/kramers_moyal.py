@@ -34,6 +34,9 @@ and (ii) shrink their sums toward the whole-record sums with a prior weight of `
 seconds. An excess-kurtosis gate (``kurtosis_z`` standard errors) reports no jumps
 (``lambda = 0``) when the fourth cumulant is not distinguishable from zero, instead of a huge
 lambda from a tiny noisy sigma_b.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

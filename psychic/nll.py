@@ -20,6 +20,9 @@ with weights pi_k, and EM alternates
 Jumps are kept on an axis only when they earn their three extra parameters: a likelihood-ratio
 test against pure diffusion (closed-form weighted least squares) decides, so data without jumps
 get ``lambda = sigma_b² = mu_b = 0`` exactly rather than a tiny, meaningless jump law.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

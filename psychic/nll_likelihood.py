@@ -3,6 +3,9 @@
 The parameters of one goal are held unconstrained as rows ``u`` (5, D): ``theta`` (1/s),
 ``log sigma²``, ``log lambda``, ``mu_b / scale`` and ``log sigma_b²`` per axis; ``scale`` (D,)
 is the jump-mean unit (m).
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

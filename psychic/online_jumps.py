@@ -10,6 +10,9 @@ windowed means. Per axis it is standardised by the median and MAD of a sorted wi
 window (the offline detector's rule, :func:`psychic.jumps.jump_budget`). Synchronous jumps: the
 joint chi-square test with every axis beyond ``sync_z``. The budget's jump rate (1/s) is
 ``(jumps seen + prior_jump_rate prior_time) / (elapsed + prior_time)``.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ A model gives, per axis and vectorised over rows (``x``, ``g`` of shape (n, D)):
 
 A model writes only ``_terms`` (numpy) and ``_casadi_terms`` (the same formulas on CasADi
 symbols with the coefficients as a vector), ``parameter_vector`` and ``casadi_structure``.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""The value a reachability computation returns: eq 14 on a grid, its credible regions and slices."""
+"""The value a reachability computation returns: eq 14 on a grid, its credible regions and slices.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
+"""
 
 from __future__ import annotations
 

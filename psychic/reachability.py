@@ -18,6 +18,9 @@ the goals axis by axis. It is what the paper uses and what makes the fast path e
 
 Calibration is the share of true future positions that fall inside the q-credible
 region at their horizon; :func:`coverage` measures it for any model.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

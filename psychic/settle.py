@@ -9,6 +9,9 @@ pure-diffusion null's 95th percentile of ``R`` plus two MADs; ``S_move = 1 - S_s
 :func:`settledness` scores a whole record (the robust statistics of the whole record);
 :class:`SettledScore` is its causal, constant-cost streaming form (the robust statistics of a
 bounded history), the per-sample core of :class:`psychic.OnlineInference`.
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations

@@ -17,6 +17,9 @@ remaining terms are read off them:
 
 The fitted terms are evaluated from the library's ``powers_`` and the coefficients, never by
 parsing strings, in numpy and in CasADi (:meth:`SindyOperator.to_casadi`).
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
 
 from __future__ import annotations
