@@ -230,12 +230,14 @@ class KramersMoyal(Estimator):
             self.residuals_ = d - self.m1_ * dt[:, None]
             self.residual_scale_ = np.sqrt(np.maximum(self.m2_, 0) * dt[:, None])
             self.step_weight_ = np.broadcast_to(dt[:, None], d.shape).copy()
-            jvg, lamg, difg = jump_parameters(raw[1], raw[2], raw[3], floor=self.diffusion_floor)
-            self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg)
+            jv_whole, lam_whole, dif_whole = jump_parameters(
+                raw[1], raw[2], raw[3], floor=self.diffusion_floor
+            )
+            self.global_ = KMSummary(raw[0], raw[1], raw[2], raw[3], jv_whole, lam_whole, dif_whole)
             den = tw + shrink * total
             loc = [(raw_local[k] + shrink * raw_whole[k]) / den for k in (1, 2, 3)]
             self.jump_var_, self.jump_rate_, self.diffusion_ = jump_parameters(
-                *loc, jump_var=jvg if self.pool_jump_var else None, floor=self.diffusion_floor
+                *loc, jump_var=jv_whole if self.pool_jump_var else None, floor=self.diffusion_floor
             )
             self.n_features_in_ = dim
             return self
@@ -243,11 +245,13 @@ class KramersMoyal(Estimator):
         weights = np.ones_like(d)
         resid, sums = self._residual_sums(d, weights, dt, te)
         whole = _Sums(*(np.sum(s, axis=0) for s in sums))
-        c2g, c4g, c6g, zg = _cumulants(whole)
-        c4g = np.where(zg > self.kurtosis_z, c4g, 0.0)
+        c2_whole, c4_whole, c6_whole, z_whole = _cumulants(whole)
+        c4_whole = np.where(z_whole > self.kurtosis_z, c4_whole, 0.0)
         dt_mean = total / n
-        guards = {"min_jump_var": 4.0 * c2g * dt_mean, "max_rate": 0.5 / dt_mean}
-        jvg, lamg, difg = jump_parameters(c2g, c4g, c6g, floor=self.diffusion_floor, **guards)
+        guards = {"min_jump_var": 4.0 * c2_whole * dt_mean, "max_rate": 0.5 / dt_mean}
+        jv_whole, lam_whole, dif_whole = jump_parameters(
+            c2_whole, c4_whole, c6_whole, floor=self.diffusion_floor, **guards
+        )
 
         if self.jump_method == "moments":
             local = _Sums(*(window_sum(s, a, b) for s in sums))
@@ -256,15 +260,22 @@ class KramersMoyal(Estimator):
             c2, c4, c6, z = _cumulants(local)
             c4 = np.where(z > self.kurtosis_z, c4, 0.0)
             self.jump_var_, self.jump_rate_, self.diffusion_ = jump_parameters(
-                c2, c4, c6, jump_var=jvg if self.pool_jump_var else None, floor=self.diffusion_floor, **guards
+                c2,
+                c4,
+                c6,
+                jump_var=jv_whole if self.pool_jump_var else None,
+                floor=self.diffusion_floor,
+                **guards,
             )
-            self._finish(resid, sums, raw, KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg))
+            self._finish(
+                resid, sums, raw, KMSummary(raw[0], raw[1], raw[2], raw[3], jv_whole, lam_whole, dif_whole)
+            )
             return self
 
         # Axes whose residuals show no significant excess kurtosis have no identifiable jumps:
         # the EM would only spend its iterations driving lambda to zero.
-        jumpy = zg > self.kurtosis_z
-        init = [(float(difg[k]), float(lamg[k]), float(jvg[k])) for k in range(dim)]
+        jumpy = z_whole > self.kurtosis_z
+        init = [(float(dif_whole[k]), float(lam_whole[k]), float(jv_whole[k])) for k in range(dim)]
 
         def fit_axes(resid: np.ndarray, w2: np.ndarray, warm: bool = False) -> list:
             out = []
@@ -287,9 +298,9 @@ class KramersMoyal(Estimator):
             weights = np.column_stack([1.0 - f.jump_prob for f in fits])
             resid, sums = self._residual_sums(d, weights, dt, te)
             fits = fit_axes(resid, sums.w2, warm=True)
-        difg = np.array([f.diffusion for f in fits])
-        lamg = np.array([f.jump_rate for f in fits])
-        jvg = np.array([f.jump_var for f in fits])
+        dif_whole = np.array([f.diffusion for f in fits])
+        lam_whole = np.array([f.jump_rate for f in fits])
+        jv_whole = np.array([f.jump_var for f in fits])
 
         # Time-local values: a windowed EM started from the whole-record fit.
         local = [
@@ -309,7 +320,9 @@ class KramersMoyal(Estimator):
         self.jump_rate_ = np.column_stack([loc[1] for loc in local])
         self.jump_var_ = np.column_stack([loc[2] for loc in local])
         self.jump_var_ = np.where(self.jump_rate_ > 0, self.jump_var_, 0.0)
-        self._finish(resid, sums, raw, KMSummary(raw[0], raw[1], raw[2], raw[3], jvg, lamg, difg))
+        self._finish(
+            resid, sums, raw, KMSummary(raw[0], raw[1], raw[2], raw[3], jv_whole, lam_whole, dif_whole)
+        )
         self.jump_count_ = np.column_stack([loc[3] for loc in local])
         return self
 
