@@ -2,14 +2,14 @@
 
 Setup
 -----
-Each record is ``psychic.simulate_operator("two-goal", duration=30 s, dt=0.05 s, theta, sigma=0.02,
-sync_rate=0.1, jump_dist="fixed", jump_std=k * sigma * sqrt(dt))`` with the default per-axis jump
-rate (0.3/s), hesitations and dwells: a pick-then-place reach on 3 axes (600 steps). With
-``jump_dist="fixed"`` every jump is exactly ``±jump_std``, so ``k`` is the jump size in multiples of
-the per-step diffusion standard deviation ``sigma * sqrt(dt)``. (Two jumps landing on the same axis
-in the same step add as random signs and can cancel to zero; such a step still counts as a true
-jump. With seeds 0..19 that is 7 of the 740 true jump cells and 2 of the 72 synchronous steps, so
-recall tops out near 0.99 per axis and 0.97 synchronous.)
+Each record is ``psychic.simulate_operator("two-goal", duration=30 s, dt=0.05 s, theta,
+diffusion=0.02**2, sync_rate=0.1, jump_dist="fixed", jump_var=(k * sigma * sqrt(dt))**2)`` with the
+default per-axis jump rate (0.3/s), hesitations and dwells: a pick-then-place reach on 3 axes (600
+steps). With ``jump_dist="fixed"`` every jump is exactly ``±sqrt(jump_var)``, so ``k`` is the jump
+size in multiples of the per-step diffusion standard deviation ``sigma * sqrt(dt)``. (Two jumps
+landing on the same axis in the same step add as random signs and can cancel to zero; such a step
+still counts as a true jump. With seeds 0..19 that is 7 of the 740 true jump cells and 2 of the 72
+synchronous steps, so recall tops out near 0.99 per axis and 0.97 synchronous.)
 
 Detectors, all flagging steps ``(T-1, 3)`` per axis:
 
@@ -118,9 +118,9 @@ def simulate(seed: int, k: float, theta: float) -> psychic.Simulated:
         duration=DURATION,
         dt=DT,
         jump_dist="fixed",
-        jump_std=k * SIGMA * np.sqrt(DT),
+        jump_var=(k * SIGMA * np.sqrt(DT)) ** 2,
         theta=theta,
-        sigma=SIGMA,
+        diffusion=SIGMA**2,
         sync_rate=SYNC_RATE,
     )
 

@@ -239,7 +239,7 @@ def make_case(name: str, *, duration: float, theta: float) -> Case:
     if np.ptp(steps) > 1e-9 * steps.mean():
         raise RuntimeError("the peers assume uniform sampling; this record is not uniformly sampled")
     p = sim.truth.params
-    truth = Estimate(*(float(np.asarray(p[k])[0]) for k in PARAMS))
+    truth = Estimate(float(p.diffusion[0]), float(p.total_jump_rate[0]), float(p.jump_var[0]))
     return Case(name, traj, np.asarray(traj.x[:, 0], float), float(steps.mean()), truth)
 
 

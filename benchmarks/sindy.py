@@ -46,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"Fit time (best of {repeats}), 3 axes, 20 Hz")
     print(f"{'record':>10} {'samples':>8} {'ours ms':>9} {'pysindy drift-only ms':>22} {'ratio':>7}")
     for dur in durations:
-        s = simulate_operator("tour", rng=0, duration=dur, onset=0.0, hesitation_rate=0.0)
+        s = simulate_operator("tour", rng=0, duration=dur, onset_s=0.0, hesitation_rate=0.0)
         traj, goal = s.trajectory, s.truth.goal
         ours = best_of(lambda traj=traj, goal=goal: SindyOperator().fit(traj, goal), repeats)
 
@@ -70,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             f"{dur:>8.0f} s {traj.n_samples:>8d} {ours * 1e3:>9.1f} {peer * 1e3:>22.1f} {ours / peer:>7.2f}"
         )
 
-    s = simulate_operator("tour", rng=0, duration=120.0, onset=0.0, hesitation_rate=0.0)
+    s = simulate_operator("tour", rng=0, duration=120.0, onset_s=0.0, hesitation_rate=0.0)
     model = SindyOperator().fit(s.trajectory, s.truth.goal)
     f = model.to_casadi()
     x1, g1 = np.array([0.1, -0.05, 0.2]), np.array([0.3, 0.25, 0.05])

@@ -54,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[float, float]]:
         "tour",
         rng=1,
         duration=120.0 if args.smoke else 600.0,
-        onset=0.0,
+        onset_s=0.0,
         hesitation_rate=0.0,
         sync_rate=0.0,
         jump_rate=LAM,

@@ -37,13 +37,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     )
     for k, ax in enumerate(traj.axes):
         print(
-            f"{ax:<5}{g.diffusion[k]:13.3g}{p['diffusion'][k]:10.3g}{g.jump_rate[k]:12.3g}"
-            f"{p['jump_rate'][k]:7.2g}{np.sqrt(g.jump_var[k]):13.3g}{p['jump_std'][k]:7.2g}"
+            f"{ax:<5}{g.diffusion[k]:13.3g}{p.diffusion[k]:10.3g}{g.jump_rate[k]:12.3g}"
+            f"{p.total_jump_rate[k]:7.2g}{np.sqrt(g.jump_var[k]):13.3g}{np.sqrt(p.jump_var[k]):7.2g}"
         )
     # Jump sizes are N(0, sigma_b^2): many are smaller than a step's noise and cannot be seen.
     # Score against the jumps larger than five per-step diffusion standard deviations.
-    step_std = np.sqrt(p["diffusion"] * np.median(traj.dt))
-    visible = truth.jumps & (np.abs(truth.jump_sizes) > 5 * step_std)
+    step_std = np.sqrt(p.diffusion * np.median(traj.dt))
+    visible = truth.jumps & (np.abs(truth.jump_displacement) > 5 * step_std)
     tp = int(np.sum(det.jumps_ & truth.jumps))
     fp = int(np.sum(det.jumps_ & ~truth.jumps))
     fn = int(np.sum(~det.jumps_ & visible))

@@ -25,7 +25,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     args = parser.parse_args(argv)
     duration = 40.0 if args.smoke else 240.0
     # Linear drift toward the goal (no smooth onsets or hesitations): the form both models fit.
-    sim = psychic.simulate_operator("tour", rng=args.seed, duration=duration, onset=0.0, hesitation_rate=0.0)
+    sim = psychic.simulate_operator(
+        "tour", rng=args.seed, duration=duration, onset_s=0.0, hesitation_rate=0.0
+    )
     traj, truth = sim.trajectory, sim.truth
     print(f"{traj!r}; true theta = 2.5/s, sigma^2 = 4e-4 m^2/s, lambda = 0.4/s, sigma_b^2 = 9e-4 m^2\n")
 

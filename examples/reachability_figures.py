@@ -28,7 +28,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, object]:
     sim = psychic.simulate_operator("two-goal", rng=4, duration=20.0)
     model = psychic.LinearOperator.from_truth(sim.truth.params)
     traj = sim.trajectory
-    x_s, goals = traj.x[0], traj.goals[list(sim.truth.params["goal_sequence"])]
+    x_s, goals = traj.x[0], traj.goals[list(sim.truth.goal_sequence)]
     n = 24 if args.smoke else 64
     grid = [
         np.linspace(min(goals[:, k].min(), x_s[k]) - 0.1, max(goals[:, k].max(), x_s[k]) + 0.1, n)

@@ -45,8 +45,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         n_axes=args.axes,
         dt=1.0 / args.rate,
         jump_rate=args.jump_rate,
-        jump_std=args.jump_std,
-        sigma=args.sigma,
+        jump_var=args.jump_var,
+        diffusion=args.diffusion,
         theta=args.theta,
         **extra,
     )
@@ -54,7 +54,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     tr = sim.truth
     print(
         f"wrote {out} ({sim.trajectory.n_samples} samples, {sim.trajectory.duration:.2f} s, "
-        f"{sim.trajectory.n_axes} axes); goal sequence {tr.params['goal_sequence']}, "
+        f"{sim.trajectory.n_axes} axes); goal sequence {list(tr.goal_sequence)}, "
         f"{int(tr.jumps.any(axis=1).sum())} steps with jumps"
     )
     if args.truth:
@@ -64,7 +64,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             goal=tr.goal,
             goal_index=tr.goal_index,
             jumps=tr.jumps,
-            jump_sizes=tr.jump_sizes,
+            jump_displacement=tr.jump_displacement,
             synchronous=tr.synchronous,
             hesitating=tr.hesitating,
             dwelling=tr.dwelling,
@@ -249,7 +249,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     det = JumpDetector(km=KramersMoyal()).fit(traj)
     km = det.km_
     print("psychic demo: simulated operator with a change of mind (20 s, 20 Hz, 3 axes)")
-    print(f"intended goals {truth.params['goal_sequence']} of {traj.goals.shape[0]} known\n")
+    print(f"intended goals {list(truth.goal_sequence)} of {traj.goals.shape[0]} known\n")
     print(km_report(traj, km, det))
     tp = int((det.jumps_ & truth.jumps).sum())
     fp = int((det.jumps_ & ~truth.jumps).sum())
@@ -258,11 +258,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     p = truth.params
     print(
         "True parameters: sigma^2 = "
-        + ", ".join(_fmt(v) for v in p["diffusion"])
+        + ", ".join(_fmt(v) for v in p.diffusion)
         + " m^2/s; lambda = "
-        + ", ".join(_fmt(v) for v in p["jump_rate"])
+        + ", ".join(_fmt(v) for v in p.total_jump_rate)
         + " 1/s; sigma_b = "
-        + ", ".join(_fmt(v) for v in p["jump_std"])
+        + ", ".join(_fmt(v) for v in np.sqrt(p.jump_var))
         + " m"
     )
     from .reachability import reachability
@@ -386,9 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--axes", type=int, default=3, help="number of Cartesian axes (1-3)")
     p.add_argument("--rate", type=float, default=20.0, help="sampling rate in Hz")
     p.add_argument("--theta", type=float, default=2.5, help="drift rate toward the goal (1/s)")
-    p.add_argument("--sigma", type=float, default=0.02, help="diffusion scale (m/sqrt(s))")
+    p.add_argument("--diffusion", type=float, default=4e-4, help="diffusion sigma^2 (m^2/s)")
     p.add_argument("--jump-rate", type=float, default=0.3, help="per-axis jump rate (1/s)")
-    p.add_argument("--jump-std", type=float, default=0.03, help="jump size standard deviation (m)")
+    p.add_argument("--jump-var", type=float, default=9e-4, help="jump variance sigma_b^2 (m^2)")
     p.add_argument("--truth", default=None, help="also write the ground truth to this .npz")
     p.set_defaults(func=_cmd_simulate)
 

@@ -132,11 +132,13 @@ class LinearOperator(OperatorModel):
     def from_truth(cls, params: Any) -> LinearOperator:
         """The generating model of a :func:`psychic.simulate_operator` run (its ``truth.params``)."""
         get = params.get if isinstance(params, Mapping) else lambda k: getattr(params, k)
+        # An OperatorParams' jump_rate counts independent jumps only; each axis also jumps at sync_rate.
+        rate = getattr(params, "total_jump_rate", None)
         return cls(
             JumpDiffusionParams(
                 theta=get("theta"),
                 diffusion=get("diffusion"),
-                jump_rate=get("jump_rate"),
+                jump_rate=get("jump_rate") if rate is None else rate,
                 jump_var=get("jump_var"),
             )
         )

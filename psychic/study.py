@@ -76,12 +76,12 @@ def make_cohort(
     ops = [
         {
             "theta": float(2.0 * np.exp(0.25 * gen.normal())),
-            "sigma": float(0.02 * np.exp(0.25 * gen.normal())),
+            "diffusion": float(0.02 * np.exp(0.25 * gen.normal())) ** 2,
             "jump_rate": float(0.3 * np.exp(0.35 * gen.normal())),
-            "jump_std": float(0.03 * np.exp(0.25 * gen.normal())),
+            "jump_var": float(0.03 * np.exp(0.25 * gen.normal())) ** 2,
             "hesitation_rate": float(gen.uniform(0.1, 0.3)),
-            "onset": float(gen.uniform(0.15, 0.3)),
-            "dwell": float(gen.uniform(0.8, 1.5)),
+            "onset_s": float(gen.uniform(0.15, 0.3)),
+            "dwell_s": float(gen.uniform(0.8, 1.5)),
         }
         for _ in range(k)
     ]
@@ -167,7 +167,7 @@ def _evaluate(item: Simulated, cfg: _Config) -> dict[str, Any]:
     score_goals("Bayes", "offline", bayes.goal_index_)
     nll = None
     try:
-        nll = NLLOperator().fit(traj, goals)
+        nll = NLLOperator().fit(traj.with_goals(goals))
     except PsychicError as exc:
         nll_error = exc
     for g in GOAL_STRATEGIES:
@@ -188,7 +188,7 @@ def _evaluate(item: Simulated, cfg: _Config) -> dict[str, Any]:
 
     # Discovery: the place goal of a two-goal record left out of the known set.
     discovery = None
-    seq = truth.params.get("goal_sequence", [])
+    seq = truth.goal_sequence
     if task == "two-goal" and len(seq) == 2:
         hidden = goals[seq[1]]
         partial = Trajectory(traj.t, x, goals=np.delete(goals, seq[1], axis=0))

@@ -1,15 +1,16 @@
 """Simulated operators with ground truth: the project's test and demo data source.
 
-Each axis of the hand follows the jump-drift-diffusion process of DESIGN §3,
+Each axis of the hand follows the jump-drift-diffusion process of eq 1 of Bowman & Zhang,
 
     dX = theta (g - X) dt + sigma dW + beta dP,
 
-toward the operator's currently intended goal ``g``. ``beta`` is drawn from ``N(0, jump_std**2)``
-(``jump_dist="normal"``, the form eq 8-9 assume) or is ``±jump_std`` (``"fixed"``, useful to test
-detection at a known jump size). Jumps arrive per axis at ``jump_rate`` and synchronously on all
-axes at ``sync_rate`` (sudden starts), so the per-axis jump rate is ``jump_rate + sync_rate``.
-Hesitations switch the drift off for ``hesitation_duration`` seconds; after reaching a goal the
-operator dwells (settles) for ``dwell`` seconds before the next one.
+toward the operator's currently intended goal ``g`` (parameters in :class:`OperatorParams`, with
+``diffusion = sigma**2``). ``beta`` is drawn from ``N(0, jump_var)`` (``jump_dist="normal"``,
+the form eq 8-9 assume) or is ``±sqrt(jump_var)`` (``"fixed"``, useful to test detection at a
+known jump size). Jumps arrive per axis at ``jump_rate`` and synchronously on all axes at
+``sync_rate`` (sudden starts), so the per-axis jump rate is ``jump_rate + sync_rate``.
+Hesitations switch the drift off for ``hesitation_s`` seconds; after reaching a goal the
+operator dwells (settles) for ``dwell_s`` seconds before the next one.
 
 The integration is Euler-Maruyama with ``substeps`` steps per sample; with ``substeps=1`` the
 sampled increments have exactly the moments the parameters state (drift held over the step,
@@ -19,7 +20,7 @@ as eq 3 does), which the tests check.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,7 +28,6 @@ import numpy as np
 from ._validation import (
     RNGLike,
     as_array,
-    as_axis_param,
     as_choice,
     as_fraction,
     as_int,
@@ -35,6 +35,7 @@ from ._validation import (
     check_rng,
 )
 from .exceptions import ValidationError
+from .operator_params import OperatorParams
 from .trajectory import Trajectory
 
 __all__ = ["SCENARIOS", "GroundTruth", "Simulated", "default_goals", "simulate_operator"]
@@ -61,25 +62,37 @@ class GroundTruth:
     goal : (T, D) intended goal at each sample (metres).
     goal_index : (T,) index of the intended goal in ``trajectory.goals``.
     jumps : (T-1, D) bool, a jump happened on that axis during the step.
-    jump_sizes : (T-1, D) total jump displacement in the step (metres).
+    jump_displacement : (T-1, D) the realised jump displacement in the step, all jumps summed
+        (metres); not sigma_b, which is ``sqrt(params.jump_var)``.
     drift : (T-1, D) the drift mu (m/s) the hand followed during the step (its mean over substeps).
     synchronous : (T-1,) bool, a synchronous (all-axes) jump event happened in the step.
     hesitating : (T,) bool, drift switched off (the operator lingers mid-reach).
     dwelling : (T,) bool, settled at the intended goal.
-    params : dict of the generating parameters; per-axis values are (D,) arrays. ``jump_rate``
-        is the per-axis rate including synchronous events, ``diffusion`` is sigma**2 and
-        ``jump_var`` is the jump variance sigma_b**2 (E[beta**2]).
+    params : the generating :class:`OperatorParams`. Its ``jump_rate`` counts independent
+        per-axis jumps only; ``params.total_jump_rate`` adds the synchronous ones.
+    scenario : the scenario simulated.
+    dt : nominal sampling interval (s).
+    goal_sequence : the goals (indices into ``trajectory.goals``) the operator intended, in order.
+    substeps : Euler-Maruyama steps per sample.
+    jitter : relative jitter of the sampling intervals.
+    dropout : probability that a sample was dropped.
     """
 
     goal: np.ndarray
     goal_index: np.ndarray
     jumps: np.ndarray
-    jump_sizes: np.ndarray
+    jump_displacement: np.ndarray
     drift: np.ndarray
     synchronous: np.ndarray
     hesitating: np.ndarray
     dwelling: np.ndarray
-    params: dict[str, Any] = field(default_factory=dict)
+    params: OperatorParams
+    scenario: str
+    dt: float
+    goal_sequence: tuple[int, ...]
+    substeps: int = 1
+    jitter: float = 0.0
+    dropout: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,15 +121,15 @@ def simulate_operator(
     start: Any = None,
     goal_sequence: Sequence[int] | None = None,
     theta: Any = 2.5,
-    sigma: Any = 0.02,
+    diffusion: Any = 4e-4,
     jump_rate: Any = 0.3,
     sync_rate: float = 0.1,
-    jump_std: Any = 0.03,
+    jump_var: Any = 9e-4,
     jump_dist: str = "normal",
     hesitation_rate: float = 0.2,
-    hesitation_duration: float = 0.4,
-    onset: float = 0.2,
-    dwell: float = 1.0,
+    hesitation_s: float = 0.4,
+    onset_s: float = 0.2,
+    dwell_s: float = 1.0,
     reach_tol: float = 0.03,
     switch_fraction: float = 0.5,
     substeps: int = 1,
@@ -142,14 +155,11 @@ def simulate_operator(
         Record length in seconds. By default the scenario ends after the last dwell.
     goals : (K, D), optional
         Known goals in metres; :func:`default_goals` by default.
-    theta, sigma, jump_rate, jump_std : float or (D,)
-        Drift rate (1/s), diffusion scale (m/sqrt(s)), per-axis jump rate (1/s), jump size (m).
-    sync_rate : float
-        Rate (1/s) of synchronous jumps on all axes at once.
-    onset : float
-        Time constant (s) of the critically damped filter through which the drift gain rises
-        after a new goal or a hesitation and falls at a hesitation's start: reaches start with
-        zero acceleration, as human ones do. 0 switches the drift abruptly.
+    theta, diffusion, jump_rate, jump_var : float or (D,)
+        Drift rate (1/s), diffusion sigma**2 (m**2/s), per-axis jump rate (1/s), jump variance
+        sigma_b**2 (m**2).
+    sync_rate, jump_dist, hesitation_rate, hesitation_s, onset_s, dwell_s, reach_tol, switch_fraction
+        The rest of the operator's parameters, as :class:`OperatorParams` defines them.
     jitter : float in [0, 0.9]
         Relative jitter of each sampling interval (irregular sampling).
     dropout : float in [0, 0.5]
@@ -167,18 +177,24 @@ def simulate_operator(
         if start is None
         else as_array("start", start, shape=(d,))
     )
-    theta_ = as_axis_param("theta", theta, d)
-    sigma_ = as_axis_param("sigma", sigma, d)
-    lam_ = as_axis_param("jump_rate", jump_rate, d)
-    sb_ = as_axis_param("jump_std", jump_std, d)
-    sync = as_positive("sync_rate", sync_rate, allow_zero=True)
-    jump_dist = as_choice("jump_dist", jump_dist, ("normal", "fixed"))
-    hes_rate = as_positive("hesitation_rate", hesitation_rate, allow_zero=True)
-    hes_dur = as_positive("hesitation_duration", hesitation_duration, allow_zero=True)
-    onset = as_positive("onset", onset, allow_zero=True)
-    dwell = as_positive("dwell", dwell, allow_zero=True)
-    reach_tol = as_positive("reach_tol", reach_tol)
-    switch_fraction = as_fraction("switch_fraction", switch_fraction, open_low=True, open_high=True)
+    op = OperatorParams.make(
+        d,
+        theta=theta,
+        diffusion=diffusion,
+        jump_rate=jump_rate,
+        sync_rate=sync_rate,
+        jump_var=jump_var,
+        jump_dist=jump_dist,
+        hesitation_rate=hesitation_rate,
+        hesitation_s=hesitation_s,
+        onset_s=onset_s,
+        dwell_s=dwell_s,
+        reach_tol=reach_tol,
+        switch_fraction=switch_fraction,
+    )
+    theta_, sigma_, lam_, sb_ = op.theta, np.sqrt(op.diffusion), op.jump_rate, np.sqrt(op.jump_var)
+    sync, jump_dist, hes_rate, hes_dur = op.sync_rate, op.jump_dist, op.hesitation_rate, op.hesitation_s
+    onset, dwell, reach_tol, switch_fraction = op.onset_s, op.dwell_s, op.reach_tol, op.switch_fraction
     substeps = as_int("substeps", substeps, minimum=1)
     jitter = as_fraction("jitter", jitter)
     if jitter > 0.9:
@@ -326,29 +342,6 @@ def simulate_operator(
         sync_mask = np.logical_or.reduceat(sync_mask, idx[:-1]) if len(idx) > 1 else sync_mask[:0]
         t, x, goal_idx, hesitating, dwelling = t[idx], x[idx], goal_idx[idx], hesitating[idx], dwelling[idx]
 
-    params: dict[str, Any] = {
-        "scenario": scenario,
-        "dt": dt,
-        "n_axes": d,
-        "theta": theta_,
-        "sigma": sigma_,
-        "diffusion": sigma_**2,
-        "jump_rate": lam_ + sync,
-        "axis_jump_rate": lam_,
-        "sync_rate": sync,
-        "jump_std": sb_,
-        "jump_var": sb_**2,
-        "jump_dist": jump_dist,
-        "hesitation_rate": hes_rate,
-        "hesitation_duration": hes_dur,
-        "onset": onset,
-        "dwell": dwell,
-        "reach_tol": reach_tol,
-        "substeps": substeps,
-        "jitter": jitter,
-        "dropout": dropout,
-        "goal_sequence": list(seq[: stage + 1]),
-    }
     traj = Trajectory(
         t,
         x,
@@ -360,11 +353,17 @@ def simulate_operator(
         goal=known[goal_idx],
         goal_index=goal_idx,
         jumps=jumped,
-        jump_sizes=jump_sizes,
+        jump_displacement=jump_sizes,
         drift=drift,
         synchronous=sync_mask,
         hesitating=hesitating,
         dwelling=dwelling,
-        params=params,
+        params=op,
+        scenario=scenario,
+        dt=dt,
+        goal_sequence=tuple(seq[: stage + 1]),
+        substeps=substeps,
+        jitter=jitter,
+        dropout=dropout,
     )
     return Simulated(traj, truth)

@@ -11,16 +11,14 @@ def test_disc_discovers_an_unlisted_settled_goal():
     """Pick at A, place at B with B left out of the known goals: one discovered goal, within 3 cm of B."""
     for seed in range(10):
         s = simulate_operator("two-goal", rng=seed, duration=15.0)
-        hidden = s.truth.params["goal_sequence"][1]
+        hidden = s.truth.goal_sequence[1]
         goals = s.trajectory.goals
         traj = Trajectory(s.trajectory.t, s.trajectory.x, goals=np.delete(goals, hidden, axis=0))
         gt = GoalTracker("disc").fit(traj)
         assert gt.discovered_.shape == (1, 3), gt.discovered_
         assert np.linalg.norm(gt.discovered_[0] - goals[hidden]) < 0.03
         # The settled stay at the listed goal A is not "discovered".
-        assert (
-            np.min(np.linalg.norm(gt.discovered_ - goals[s.truth.params["goal_sequence"][0]], axis=1)) > 0.1
-        )
+        assert np.min(np.linalg.norm(gt.discovered_ - goals[s.truth.goal_sequence[0]], axis=1)) > 0.1
 
 
 def test_settledness_separates_dwelling_from_reaching():

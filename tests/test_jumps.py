@@ -21,7 +21,7 @@ def pooled_prf(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float
 def detect_pooled(sim, k, seeds, theta=2.5):
     preds, truths, syncs, sync_truths = [], [], [], []
     for seed in seeds:
-        s = sim("two-goal", seed, duration=30.0, jump_dist="fixed", jump_std=k * STEP_STD, theta=theta)
+        s = sim("two-goal", seed, duration=30.0, jump_dist="fixed", jump_var=(k * STEP_STD) ** 2, theta=theta)
         det = JumpDetector().fit(s.trajectory)
         preds.append(det.jumps_)
         truths.append(s.truth.jumps)
@@ -61,7 +61,7 @@ def test_fast_drift_is_not_mistaken_for_jumps(sim):
 
 
 def test_q_ratio_classifies_jumpy_and_diffusive(sim):
-    jumpy = sim("tour", 21, duration=300.0, theta=1.0, jump_rate=0.8, jump_std=0.04)
+    jumpy = sim("tour", 21, duration=300.0, theta=1.0, jump_rate=0.8, jump_var=0.04**2)
     diffusive = sim("tour", 22, duration=300.0, theta=1.0, jump_rate=0.0, sync_rate=0.0)
     qj = q_ratio(jumpy.trajectory)
     qd = q_ratio(diffusive.trajectory)
@@ -117,7 +117,15 @@ def test_expected_rate_budget_caps_a_burst():
 
 
 def test_irregular_sampling(sim):
-    s = sim("two-goal", 31, duration=60.0, jump_dist="fixed", jump_std=8 * STEP_STD, dropout=0.1, jitter=0.2)
+    s = sim(
+        "two-goal",
+        31,
+        duration=60.0,
+        jump_dist="fixed",
+        jump_var=(8 * STEP_STD) ** 2,
+        dropout=0.1,
+        jitter=0.2,
+    )
     det = JumpDetector().fit(s.trajectory)
     p, r, f1 = pooled_prf(det.jumps_, s.truth.jumps)
     assert f1 > 0.85, (p, r, f1)

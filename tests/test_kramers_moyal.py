@@ -23,9 +23,9 @@ def test_whole_record_recovery_on_1e5_samples(km_long):
     s, km = km_long
     p, g = s.truth.params, km.global_
     assert s.trajectory.n_samples >= 100_000
-    assert rel_err(g.diffusion, p["diffusion"]).max() < 0.08
-    assert rel_err(g.jump_rate, p["jump_rate"]).max() < 0.10
-    assert rel_err(g.jump_var, p["jump_var"]).max() < 0.12
+    assert rel_err(g.diffusion, p.diffusion).max() < 0.08
+    assert rel_err(g.jump_rate, p.total_jump_rate).max() < 0.10
+    assert rel_err(g.jump_var, p.jump_var).max() < 0.12
 
 
 def test_finite_dt_correction_improves_recovery(sim):
@@ -35,17 +35,21 @@ def test_finite_dt_correction_improves_recovery(sim):
     raw = KramersMoyal(correction=False).fit(s.trajectory).global_
     mom = KramersMoyal(jump_method="moments").fit(s.trajectory).global_
     mix = KramersMoyal().fit(s.trajectory).global_
-    for field, key in (("diffusion", "diffusion"), ("jump_rate", "jump_rate"), ("jump_var", "jump_var")):
-        e_raw = rel_err(getattr(raw, field), p[key])
-        e_mom = rel_err(getattr(mom, field), p[key])
-        e_mix = rel_err(getattr(mix, field), p[key])
+    for field, key in (
+        ("diffusion", "diffusion"),
+        ("jump_rate", "total_jump_rate"),
+        ("jump_var", "jump_var"),
+    ):
+        e_raw = rel_err(getattr(raw, field), getattr(p, key))
+        e_mom = rel_err(getattr(mom, field), getattr(p, key))
+        e_mix = rel_err(getattr(mix, field), getattr(p, key))
         assert e_mom.mean() < e_raw.mean(), field  # the cumulant correction alone helps
         assert e_mix.mean() < 0.5 * e_raw.mean(), field
     # Raw lambda is off by an order of magnitude on the moving axes; corrected within 20 %.
-    assert rel_err(raw.jump_rate, p["jump_rate"]).max() > 3.0
-    assert rel_err(mix.jump_rate, p["jump_rate"]).max() < 0.20
+    assert rel_err(raw.jump_rate, p.total_jump_rate).max() > 3.0
+    assert rel_err(mix.jump_rate, p.total_jump_rate).max() < 0.20
     # The residual sigma^2 bias is the documented (1 + theta dt / 2)^2 feedback term (+13 %).
-    assert rel_err(mix.diffusion, p["diffusion"] * (1 + 2.5 * 0.05 / 2) ** 2).max() < 0.10
+    assert rel_err(mix.diffusion, p.diffusion * (1 + 2.5 * 0.05 / 2) ** 2).max() < 0.10
 
 
 def test_correction_is_exact_on_constant_drift():
@@ -96,8 +100,8 @@ def test_moments_are_raw_not_divided_by_factorial():
 
 
 def test_time_local_estimates_track_a_change_of_parameters(sim):
-    a = sim("tour", 5, duration=600.0, theta=1.0, jump_rate=0.1, sync_rate=0.1, sigma=0.02)
-    b = sim("tour", 6, duration=600.0, theta=1.0, jump_rate=1.9, sync_rate=0.1, sigma=0.035)
+    a = sim("tour", 5, duration=600.0, theta=1.0, jump_rate=0.1, sync_rate=0.1, diffusion=0.02**2)
+    b = sim("tour", 6, duration=600.0, theta=1.0, jump_rate=1.9, sync_rate=0.1, diffusion=0.035**2)
     ta, tb = a.trajectory, b.trajectory
     t = np.concatenate([ta.t, ta.t[-1] + 0.05 + tb.t])
     x = np.concatenate([ta.x, tb.x - tb.x[0] + ta.x[-1]])
@@ -123,7 +127,7 @@ def test_short_records_do_not_give_wildly_wrong_jump_rates(sim):
     ratios = []
     for seed in range(40):
         s = sim("tour", 100 + seed, duration=15.0)
-        ratios.append(KramersMoyal().fit(s.trajectory).global_.jump_rate / s.truth.params["jump_rate"])
+        ratios.append(KramersMoyal().fit(s.trajectory).global_.jump_rate / s.truth.params.total_jump_rate)
     r = np.ravel(ratios)
     assert np.all(np.isfinite(r))
     assert np.quantile(r, 0.9) < 3.5 and r.max() < 8.0

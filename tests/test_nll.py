@@ -78,13 +78,13 @@ def law_fit():
 
 @pytest.fixture(scope="module")
 def tour_fit(sim):
-    s = sim("tour", 0, duration=1200.0, onset=0.0, hesitation_rate=0.0)
+    s = sim("tour", 0, duration=1200.0, onset_s=0.0, hesitation_rate=0.0)
     return s, NLLOperator().fit(s.trajectory)
 
 
 @pytest.fixture(scope="module")
 def small_fit(sim):
-    s = sim("tour", 3, duration=30.0, onset=0.0, hesitation_rate=0.0)
+    s = sim("tour", 3, duration=30.0, onset_s=0.0, hesitation_rate=0.0)
     return s, NLLOperator().fit(s.trajectory)
 
 
@@ -159,11 +159,11 @@ def test_recovery_on_the_tour_simulator(tour_fit):
     for name, key, tol, pooled_tol in (
         ("theta", "theta", 0.06, 0.01),
         ("sigma2", "diffusion", 0.07, 0.015),
-        ("lam", "jump_rate", 0.35, 0.12),
+        ("lam", "total_jump_rate", 0.35, 0.12),
         ("sigma_b2", "jump_var", 0.70, 0.18),
     ):
-        assert rel_err(est[name], p[key]).max() < tol, name
-        assert abs(np.exp(np.log(est[name] / p[key]).mean()) - 1.0) < pooled_tol, name
+        assert rel_err(est[name], getattr(p, key)).max() < tol, name
+        assert abs(np.exp(np.log(est[name] / getattr(p, key)).mean()) - 1.0) < pooled_tol, name
     assert np.abs(est["mu_b"]).max() < 0.012
 
 
@@ -172,7 +172,7 @@ def test_goal_classification_while_moving(tour_fit, sim):
     intended goal (so past the 3 cm reach tolerance). ``goal_index_`` matches
     ``truth.goal_index[:-1]`` on >= 99 % of them (8 seeds of 1200 s: min 99.70 %) and on
     >= 99 % of all steps; on 30 s records >= 97 % (10 seeds: min 98.1 % moving, 99.0 % all)."""
-    short = sim("tour", 3, duration=30.0, onset=0.0, hesitation_rate=0.0)
+    short = sim("tour", 3, duration=30.0, onset_s=0.0, hesitation_rate=0.0)
     for (s, m), floor in ((tour_fit, 0.99), ((short, NLLOperator().fit(short.trajectory)), 0.97)):
         truth = s.truth.goal_index[:-1]
         x = s.trajectory.x[:-1]
@@ -205,11 +205,11 @@ def test_no_jumps_gives_lambda_exactly_zero():
 def test_irregular_sampling(sim):
     """Jittered sampling intervals (±50 %): each step uses its own dt; theta within 8 % and sigma²
     within 13 % on 300 s (8 seeds: max 5.4 % / 9.4 %)."""
-    s = sim("tour", 5, duration=300.0, onset=0.0, hesitation_rate=0.0, jitter=0.5)
+    s = sim("tour", 5, duration=300.0, onset_s=0.0, hesitation_rate=0.0, jitter=0.5)
     assert np.ptp(s.trajectory.dt) > 0.04
     m = NLLOperator().fit(s.trajectory)
-    assert rel_err(m.params_["theta"], s.truth.params["theta"]).max() < 0.08
-    assert rel_err(m.params_["sigma2"], s.truth.params["diffusion"]).max() < 0.13
+    assert rel_err(m.params_["theta"], s.truth.params.theta).max() < 0.08
+    assert rel_err(m.params_["sigma2"], s.truth.params.diffusion).max() < 0.13
 
 
 # ------------------------------------------------------------------ the MLE is an MLE
@@ -523,7 +523,7 @@ def test_any_finite_record_fits_or_raises(n, d, k, seed, kind):
 # ------------------------------------------------------------------ speed
 def test_short_record_fits_fast(sim):
     """15 s at 20 Hz, 3 axes, 3 goals: 10 seeds, median 0.09 s, max 0.20 s per fit; asserted < 2 s."""
-    s = sim("tour", 11, duration=15.0, onset=0.0, hesitation_rate=0.0)
+    s = sim("tour", 11, duration=15.0, onset_s=0.0, hesitation_rate=0.0)
     t0 = time.perf_counter()
     NLLOperator().fit(s.trajectory)
     assert time.perf_counter() - t0 < 2.0
@@ -532,8 +532,8 @@ def test_short_record_fits_fast(sim):
 @pytest.mark.slow
 def test_long_record_fits_within_a_minute(sim):
     """2000 s (40 000 samples), 3 goals: measured ~6 s; asserted < 60 s."""
-    s = sim("tour", 12, duration=2000.0, onset=0.0, hesitation_rate=0.0)
+    s = sim("tour", 12, duration=2000.0, onset_s=0.0, hesitation_rate=0.0)
     t0 = time.perf_counter()
     m = NLLOperator().fit(s.trajectory)
     assert time.perf_counter() - t0 < 60.0
-    assert rel_err(m.params_["theta"], s.truth.params["theta"]).max() < 0.05
+    assert rel_err(m.params_["theta"], s.truth.params.theta).max() < 0.05

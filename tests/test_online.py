@@ -207,7 +207,7 @@ def test_online_jump_detection(sim):
     preds, offline, truths, rates, true_rates = [], [], [], [], []
     for seed in range(10):
         s = sim(
-            "two-goal", seed, duration=30.0, jump_dist="fixed", jump_std=5 * STEP_STD, onset=0.0,
+            "two-goal", seed, duration=30.0, jump_dist="fixed", jump_var=(5 * STEP_STD) ** 2, onset_s=0.0,
             hesitation_rate=0.0,
         )  # fmt: skip
         beliefs = _stream(s.trajectory)
@@ -261,7 +261,7 @@ def test_online_disc_finds_a_hidden_goal(sim):
     at_end = []
     for seed in range(10):
         s = sim("two-goal", seed, duration=15.0)
-        hidden = s.truth.params["goal_sequence"][1]
+        hidden = s.truth.goal_sequence[1]
         goals = s.trajectory.goals
         beliefs = _stream(s.trajectory, np.delete(goals, hidden, axis=0), "disc")
         dwell = np.flatnonzero(s.truth.dwelling & (s.truth.goal_index == hidden))

@@ -142,7 +142,7 @@ def test_fig_reach_horizons_one_panel_per_goal(tmp_path, model3, sim):
 # ------------------------------------------------------------------------------------- Fig 7
 def test_fig_prediction_band_has_its_stated_coverage(tmp_path, model3, sim):
     # onset=0, no hesitations: the drift is exactly theta (g - x), so model3 is the generating model
-    s = sim("two-goal", 3, onset=0.0, hesitation_rate=0.0)
+    s = sim("two-goal", 3, onset_s=0.0, hesitation_rate=0.0)
     traj, truth = s.trajectory, s.truth
     _png(plots.fig_prediction(traj, model3, truth.goal, tmp_path / "pred.png"), (7.0, 3.4))
     _png(plots.fig_prediction(traj, model3, truth.goal, tmp_path / "pred_y.png", axis=1), (7.0, 3.4))

@@ -17,7 +17,7 @@ from psychic.reachability import ReachSet, coverage, reachability, reachability_
 Z90 = 1.6448536269514722  # standard normal 95 % quantile: the 90 % central interval is ±Z90 sd
 
 # The simulator's defaults (simulate_operator: theta 2.5/s, sigma 0.02 m/sqrt(s), per-axis jumps
-# 0.3/s + synchronous 0.1/s, jump_std 0.03 m).
+# 0.3/s + synchronous 0.1/s, jump_var 9e-4 m^2).
 THETA, SIGMA2, LAM, SIGMA_B2 = 2.5, 4e-4, 0.4, 9e-4
 
 

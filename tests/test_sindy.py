@@ -12,7 +12,7 @@ from psychic.sindy import SindyOperator
 
 @pytest.fixture(scope="module")
 def fitted():
-    s = simulate_operator("tour", rng=0, duration=120.0, onset=0.0, hesitation_rate=0.0)
+    s = simulate_operator("tour", rng=0, duration=120.0, onset_s=0.0, hesitation_rate=0.0)
     return s, SindyOperator().fit(s.trajectory, s.truth.goal)
 
 
@@ -24,7 +24,7 @@ def test_drift_recovers_theta_without_spurious_terms(seed, degree):
     Degree 2 (1, x, g, x², x g, g²) must also select exactly {x, g}. Measured over 10 seeds x 3
     axes at degree 2: max error 3.5 % at 240 s (8 % at 120 s, 12 % at 60 s).
     """
-    s = simulate_operator("tour", rng=seed, duration=240.0, onset=0.0, hesitation_rate=0.0)
+    s = simulate_operator("tour", rng=seed, duration=240.0, onset_s=0.0, hesitation_rate=0.0)
     m = SindyOperator(degree=degree).fit(s.trajectory, s.truth.goal)
     for k, ax in enumerate(s.trajectory.axes):
         terms = m.drift_[k]
@@ -58,7 +58,7 @@ def test_numpy_terms_agree_with_pysindy_predict(fitted):
 def test_to_casadi_matches_python_and_its_jacobian_finite_differences(method):
     import casadi as ca
 
-    s = simulate_operator("tour", rng=3, duration=120.0, onset=0.0, hesitation_rate=0.0)
+    s = simulate_operator("tour", rng=3, duration=120.0, onset_s=0.0, hesitation_rate=0.0)
     m = SindyOperator(jump_method=method, moment_degree=1).fit(s.trajectory, s.truth.goal)
     f = m.to_casadi()
     assert f.name() == "operator" and f.n_in() == 2 and f.n_out() == 4
@@ -150,13 +150,13 @@ def test_mixture_jump_terms_are_close_to_truth():
 
     Measured over 3 seeds: sigma^2 0.97-1.02, lambda 0.89-1.17, sigma_b^2 0.86-1.12 of the truth.
     """
-    s = simulate_operator("tour", rng=1, duration=600.0, onset=0.0, hesitation_rate=0.0)
+    s = simulate_operator("tour", rng=1, duration=600.0, onset_s=0.0, hesitation_rate=0.0)
     m = SindyOperator().fit(s.trajectory, s.truth.goal)
     p = s.truth.params
     x0, g0 = np.zeros((1, 3)), np.zeros((1, 3))
-    np.testing.assert_allclose(m.diffusion(x0, g0)[0], p["diffusion"], rtol=0.05)
-    np.testing.assert_allclose(m.jump_var(x0, g0)[0], p["jump_var"], rtol=0.25)
-    np.testing.assert_allclose(m.jump_rate(x0, g0)[0], p["jump_rate"], rtol=0.25)
+    np.testing.assert_allclose(m.diffusion(x0, g0)[0], p.diffusion, rtol=0.05)
+    np.testing.assert_allclose(m.jump_var(x0, g0)[0], p.jump_var, rtol=0.25)
+    np.testing.assert_allclose(m.jump_rate(x0, g0)[0], p.total_jump_rate, rtol=0.25)
 
 
 def test_default_library_fits_stable_drifts_on_short_pick_and_place():

@@ -47,7 +47,7 @@ def _assert_same(ours, ref, atol):
 
 
 def _axis_data(scenario, seed, duration, k):
-    s = simulate_operator(scenario, rng=seed, duration=duration, onset=0.0, hesitation_rate=0.0)
+    s = simulate_operator(scenario, rng=seed, duration=duration, onset_s=0.0, hesitation_rate=0.0)
     traj = s.trajectory
     return traj.x[:-1, k], s.truth.goal[:-1, k], traj.increments[:, k] / traj.dt, traj.t[:-1]
 

@@ -22,7 +22,7 @@ def test_cohort_shape_and_individual_operators():
     assert tasks.count("single-goal") == 30 and tasks.count("two-goal") == 20  # 60 % / 40 %, as 360 / 240
     ops = [c.trajectory.meta["operator"] for c in cohort]
     assert sorted(set(ops)) == list(range(25)) and max(ops.count(k) for k in range(25)) == 2
-    theta = {c.trajectory.meta["operator"]: c.truth.params["theta"][0] for c in cohort}
+    theta = {c.trajectory.meta["operator"]: c.truth.params.theta[0] for c in cohort}
     assert len(set(np.round(list(theta.values()), 9))) == 25  # individual parameters
     assert 1.0 < np.median(list(theta.values())) < 4.0
     for c in cohort:

@@ -17,37 +17,35 @@ def test_increment_statistics_match_parameters(long_tour):
     p = tr.params
     dt = traj.dt[:, None]
     e = traj.increments - tr.drift * dt  # remove the drift the hand actually followed
-    diffusion_part = e - tr.jump_sizes
+    diffusion_part = e - tr.jump_displacement
     # Diffusion: Gaussian with variance sigma^2 dt (SE of a variance from 1e5 Gaussians: 0.45 %).
-    np.testing.assert_allclose(diffusion_part.var(axis=0) / 0.05, p["diffusion"], rtol=0.02)
+    np.testing.assert_allclose(diffusion_part.var(axis=0) / 0.05, p.diffusion, rtol=0.02)
     np.testing.assert_allclose(np.abs(diffusion_part.mean(axis=0)), 0.0, atol=4 * 0.02 * np.sqrt(0.05 / 1e5))
     kurt = (diffusion_part**4).mean(axis=0) / diffusion_part.var(axis=0) ** 2
     np.testing.assert_allclose(kurt, 3.0, atol=0.1)
     # Jumps: Poisson steps with per-axis rate lambda (axis + synchronous).
-    rate = 1.0 - np.exp(-p["jump_rate"] * 0.05)
+    rate = 1.0 - np.exp(-p.total_jump_rate * 0.05)
     np.testing.assert_allclose(tr.jumps.mean(axis=0), rate, rtol=0.07)  # ~2000 jumps per axis: SE 2.2 %
-    single = tr.jumps & (np.abs(tr.jump_sizes) > 0)
+    single = tr.jumps & (np.abs(tr.jump_displacement) > 0)
     # Sizes N(0, sigma_b^2) (a few double jumps inflate slightly: E[k | k >= 1] = 1.01 here).
     np.testing.assert_allclose(
-        (tr.jump_sizes**2).sum(axis=0) / tr.jumps.sum(axis=0), p["jump_var"] * 1.01, rtol=0.08
+        (tr.jump_displacement**2).sum(axis=0) / tr.jumps.sum(axis=0), p.jump_var * 1.01, rtol=0.08
     )
     assert single.sum() > 0.95 * tr.jumps.sum()
     # Whole-step law: variance (sigma^2 + lambda sigma_b^2) dt.
-    np.testing.assert_allclose(
-        e.var(axis=0) / 0.05, p["diffusion"] + p["jump_rate"] * p["jump_var"], rtol=0.08
-    )
+    np.testing.assert_allclose(e.var(axis=0) / 0.05, p.diffusion + p.total_jump_rate * p.jump_var, rtol=0.08)
     # Synchronous events hit every axis, at sync_rate.
     assert np.all(tr.jumps[tr.synchronous].all(axis=1))
-    np.testing.assert_allclose(tr.synchronous.mean(), 1 - np.exp(-p["sync_rate"] * 0.05), rtol=0.12)
+    np.testing.assert_allclose(tr.synchronous.mean(), 1 - np.exp(-p.sync_rate * 0.05), rtol=0.12)
     # The drift is theta (g - x) scaled by the smooth gain in [0, 1].
-    gain = tr.drift / (p["theta"] * (tr.goal[:-1] - traj.x[:-1]))
+    gain = tr.drift / (p.theta * (tr.goal[:-1] - traj.x[:-1]))
     ok = np.abs(tr.goal[:-1] - traj.x[:-1]) > 1e-3
     assert gain[ok].min() >= -1e-9 and gain[ok].max() <= 1 + 1e-9
 
 
 def test_fixed_jumps_have_exact_size():
-    s = simulate_operator("tour", rng=2, duration=600.0, jump_dist="fixed", jump_std=0.05)
-    sizes = np.abs(s.truth.jump_sizes[s.truth.jumps])
+    s = simulate_operator("tour", rng=2, duration=600.0, jump_dist="fixed", jump_var=0.05**2)
+    sizes = np.abs(s.truth.jump_displacement[s.truth.jumps])
     assert np.mean(np.isclose(sizes, 0.05)) > 0.97  # the rest are double jumps: 0 or 0.1
 
 
@@ -63,7 +61,7 @@ def test_reproducible_from_seed_and_generator():
 def test_two_goal_is_pick_then_place(seed):
     s = simulate_operator("two-goal", rng=seed, jump_rate=0.0, sync_rate=0.0)
     idx = s.truth.goal_index
-    first, second = s.truth.params["goal_sequence"]
+    first, second = s.truth.goal_sequence
     assert first != second
     switches = np.flatnonzero(np.diff(idx))
     assert len(switches) == 1 and idx[0] == first and idx[-1] == second
@@ -77,7 +75,7 @@ def test_two_goal_is_pick_then_place(seed):
 @pytest.mark.parametrize("seed", range(5))
 def test_change_of_mind_switches_mid_reach(seed):
     s = simulate_operator("change-of-mind", rng=seed, jump_rate=0.0, sync_rate=0.0, switch_fraction=0.5)
-    a, b = s.truth.params["goal_sequence"]
+    a, b = s.truth.goal_sequence
     idx = s.truth.goal_index
     k = int(np.flatnonzero(np.diff(idx))[0]) + 1
     x0, ga = s.trajectory.x[0], s.trajectory.goals[a]
@@ -112,7 +110,7 @@ def test_dropout_and_jitter_give_irregular_sampling_with_aligned_truth():
     [
         ({"scenario": "three-goal"}, "scenario: expected one of 'single-goal', 'two-goal'"),
         ({"n_axes": 4}, "n_axes: default goals exist for 1 to 3 axes"),
-        ({"sigma": -0.1}, "sigma: expected non-negative"),
+        ({"diffusion": -0.1}, "diffusion: expected non-negative"),
         ({"theta": [1.0, 2.0]}, "theta: expected a scalar or 3 values"),
         ({"rng": "seed"}, "rng: expected None, an int seed or a numpy Generator"),
         ({"dt": 0.0}, "dt: expected a finite positive number"),
