@@ -61,10 +61,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[float, float]]:
     )
     models = {
         "true": LinearOperator(
-            theta=[THETA] * 3, sigma2=[SIGMA2] * 3, lam=[LAM] * 3, sigma_b2=[SIGMA_B2] * 3
+            {
+                "theta": [THETA] * 3,
+                "diffusion": [SIGMA2] * 3,
+                "jump_rate": [LAM] * 3,
+                "jump_var": [SIGMA_B2] * 3,
+            }
         ),
         "SINDy": psychic.SindyOperator().fit(sim.trajectory, sim.truth.goal),
-        "NLL": psychic.NLLOperator().fit(sim.trajectory, sim.trajectory.goals),
+        "NLL": psychic.NLLOperator().fit(sim.trajectory),
     }
     known = sim.trajectory.goals
     starts = rng.uniform([-0.3, -0.3, 0.0], [0.3, 0.3, 0.3], (n, 3))

@@ -36,7 +36,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     for line in sindy.equations():
         print("  " + line)
 
-    nll = psychic.NLLOperator().fit(traj, traj.goals)
+    nll = psychic.NLLOperator().fit(traj)
     print("\nNLL baseline (EM over the known goals)")
     for line in nll.equations():
         print("  " + line)

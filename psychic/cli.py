@@ -171,7 +171,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
         if traj.goals is None:
             raise PsychicError("goals: the NLL baseline needs known goals (a .goals.json sidecar or --goals)")
-        model = NLLOperator().fit(traj, traj.goals)
+        model = NLLOperator().fit(traj)
         print(f"NLL operator model of {traj.name or args.path} ({traj.goals.shape[0]} known goals, EM)")
     for line in model.equations():
         print("  " + line)
@@ -181,7 +181,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 
 def _cmd_reach(args: argparse.Namespace) -> int:
-    from .operator import load_model
+    from .loading import load_model
     from .reachability import reachability
     from .trajectory import load_trajectory
 
