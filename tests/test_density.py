@@ -71,7 +71,9 @@ def test_samples_follow_the_density():
 
 def test_paper_form_matches_monte_carlo_of_the_sde_with_drift_held():
     """Eq 3 is exact for a drift held at its start value: simulate that SDE and compare."""
-    model = LinearOperator(theta=[2.5], sigma2=[4e-4], lam=[0.8], sigma_b2=[9e-4], mu_b=[0.005])
+    model = LinearOperator(
+        {"theta": [2.5], "diffusion": [4e-4], "jump_rate": [0.8], "jump_var": [9e-4], "jump_mean": [0.005]}
+    )
     x_s, g, tau = np.array([[0.05]]), np.array([[0.3]]), 0.4
     rng = np.random.default_rng(1)
     n, steps = 50_000, 40
@@ -100,7 +102,7 @@ def test_propagated_form_matches_monte_carlo_of_the_mean_reverting_sde():
     Monte Carlo with the exact OU step over h = 2.5 ms and Poisson jumps per step (so only the
     jump times are discretised).
     """
-    model = LinearOperator(theta=[2.5], sigma2=[4e-4], lam=[0.4], sigma_b2=[9e-4])
+    model = LinearOperator({"theta": [2.5], "diffusion": [4e-4], "jump_rate": [0.4], "jump_var": [9e-4]})
     x_s, g = np.array([[0.0]]), np.array([[0.3]])
     rng = np.random.default_rng(2)
     n, h, theta = 40_000, 0.0025, 2.5

@@ -8,7 +8,9 @@ from psychic import LinearOperator, PsychicError
 
 @pytest.fixture
 def ou():
-    return LinearOperator(theta=[2.5, 1.0], sigma2=[4e-4, 1e-3], lam=[0.4, 0.0], sigma_b2=[9e-4, 0.0])
+    return LinearOperator(
+        {"theta": [2.5, 1.0], "diffusion": [4e-4, 1e-3], "jump_rate": [0.4, 0.0], "jump_var": [9e-4, 0.0]}
+    )
 
 
 def test_rollout_is_the_exact_ou_moments(ou):
@@ -24,7 +26,9 @@ def test_rollout_is_the_exact_ou_moments(ou):
 
 
 def test_rollout_with_a_goal_sequence_and_jump_mean():
-    m = LinearOperator(theta=[2.0], sigma2=[1e-4], lam=[1.0], sigma_b2=[1e-4], mu_b=[0.01])
+    m = LinearOperator(
+        {"theta": [2.0], "diffusion": [1e-4], "jump_rate": [1.0], "jump_var": [1e-4], "jump_mean": [0.01]}
+    )
     goals = np.r_[np.full(10, 0.3), np.full(10, -0.2)][:, None]
     r = m.rollout(np.array([0.0]), goals, n_steps=20, dt=0.05)
     # Mean follows dm/dt = theta (g - m) + lambda mu_b exactly, piecewise in the goal.
@@ -50,7 +54,9 @@ def test_nonlinear_path_converges_to_the_linear_answer(ou):
     class Generic(LinearOperator):
         linear_drift = False
 
-    gen = Generic(theta=[2.5, 1.0], sigma2=[4e-4, 1e-3], lam=[0.4, 0.0], sigma_b2=[9e-4, 0.0])
+    gen = Generic(
+        {"theta": [2.5, 1.0], "diffusion": [4e-4, 1e-3], "jump_rate": [0.4, 0.0], "jump_var": [9e-4, 0.0]}
+    )
     x0, g = np.array([[0.05, 0.0]]), np.array([[0.3, -0.2]])
     for tau in (0.3, 2.0):
         a, b = ou.transition(x0, g, tau, "propagated"), gen.transition(x0, g, tau, "propagated", n_sub=40)

@@ -24,13 +24,15 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture(scope="module")
 def model3():
-    return LinearOperator(theta=[THETA] * 3, sigma2=[SIGMA2] * 3, lam=[LAM] * 3, sigma_b2=[SIGMA_B2] * 3)
+    return LinearOperator(
+        {"theta": [THETA] * 3, "diffusion": [SIGMA2] * 3, "jump_rate": [LAM] * 3, "jump_var": [SIGMA_B2] * 3}
+    )
 
 
 @pytest.fixture(scope="module")
 def model1():
     # fig_density draws a 1-D density: it needs a one-axis model.
-    return LinearOperator(theta=THETA, sigma2=SIGMA2, lam=LAM, sigma_b2=SIGMA_B2)
+    return LinearOperator({"theta": THETA, "diffusion": SIGMA2, "jump_rate": LAM, "jump_var": SIGMA_B2})
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +200,7 @@ def test_fig_reach_slices_single_horizon_and_wrong_dimension(tmp_path, model3, r
     x_s, goals, grid, _ = reach3
     one = reachability(model3, x_s, goals, [1.0], grid, form="propagated", keep_per_horizon=False)
     _png(plots.fig_reach_slices(one, tmp_path / "one.png"), (3.3, 3.3))
-    flat = reachability(LinearOperator(theta=[THETA] * 2), x_s[:2], goals[:, :2], [1.0], grid[:2])
+    flat = reachability(LinearOperator({"theta": [THETA] * 2}), x_s[:2], goals[:, :2], [1.0], grid[:2])
     with pytest.raises(PsychicError, match="3-D"):
         plots.fig_reach_slices(flat, tmp_path / "flat.png")
     assert not (tmp_path / "flat.png").exists()

@@ -10,9 +10,8 @@ from hypothesis.extra import numpy as hnp
 from scipy import stats
 from scipy.special import logsumexp
 
-from psychic import PsychicError
+from psychic import PsychicError, ReachSet, coverage, reachability, reachability_naive
 from psychic.linear import LinearOperator
-from psychic.reachability import ReachSet, coverage, reachability, reachability_naive
 
 Z90 = 1.6448536269514722  # standard normal 95 % quantile: the 90 % central interval is ±Z90 sd
 
@@ -27,11 +26,13 @@ def per_goal_model(d: int) -> tuple[LinearOperator, np.ndarray]:
     k = np.arange(3)[:, None]
     a = np.arange(d)[None, :]
     model = LinearOperator(
-        theta=2.0 + 0.5 * k + 0.1 * a,
-        sigma2=(3e-4 + 1e-4 * k) * (1 + 0.2 * a),
-        lam=0.3 + 0.2 * k + 0.1 * a,
-        sigma_b2=(6e-4 + 3e-4 * k) * np.ones((1, d)),
-        mu_b=0.01 * (1 - k) + 0.004 * a,
+        {
+            "theta": 2.0 + 0.5 * k + 0.1 * a,
+            "diffusion": (3e-4 + 1e-4 * k) * (1 + 0.2 * a),
+            "jump_rate": 0.3 + 0.2 * k + 0.1 * a,
+            "jump_var": (6e-4 + 3e-4 * k) * np.ones((1, d)),
+            "jump_mean": 0.01 * (1 - k) + 0.004 * a,
+        },
         goals=goals,
     )
     return model, goals
@@ -47,8 +48,8 @@ def small_grid(d: int) -> list[np.ndarray]:
 
 
 def simple_model(d: int, **kw) -> LinearOperator:
-    p = {"theta": THETA, "sigma2": SIGMA2, "lam": LAM, "sigma_b2": SIGMA_B2, "mu_b": 0.0, **kw}
-    return LinearOperator(**{k: np.full(d, float(v)) for k, v in p.items()})
+    p = {"theta": THETA, "diffusion": SIGMA2, "jump_rate": LAM, "jump_var": SIGMA_B2, "jump_mean": 0.0, **kw}
+    return LinearOperator({k: np.full(d, float(v)) for k, v in p.items()})
 
 
 # --------------------------------------------------------------------------- fast path = reference
@@ -100,7 +101,7 @@ def test_naive_reference_is_eq14_with_the_full_jump_series(form):
 
 
 def test_goal_weights_are_a_normalised_mixture():
-    model = simple_model(2, mu_b=0.005)
+    model = simple_model(2, jump_mean=0.005)
     goals = np.array([[0.2, -0.1], [-0.1, 0.15], [0.0, 0.3]])
     x_s, grid = np.zeros(2), [np.linspace(-0.3, 0.4, 30), np.linspace(-0.3, 0.4, 31)]
     plain = reachability(model, x_s, goals, [0.5, 1.0], grid)
@@ -145,7 +146,7 @@ def test_credible_regions_are_nested_in_level(reach2d, horizon):
 @pytest.mark.parametrize("form", ["paper", "propagated"])
 def test_gaussian_90_region_is_the_analytic_interval(form):
     """No jumps, one goal, one horizon, D = 1: the 90 % region is mean ± 1.645 sd."""
-    model = simple_model(1, lam=0.0, sigma_b2=0.0)
+    model = simple_model(1, jump_rate=0.0, jump_var=0.0)
     x_s, g, tau = np.array([0.05]), np.array([[0.3]]), 0.5
     if form == "paper":
         mean, var = 0.05 + THETA * 0.25 * tau, SIGMA2 * tau
@@ -205,7 +206,7 @@ def test_contains_on_a_non_uniform_grid():
     n=st.integers(1, 12),
 )
 def test_any_finite_input_gives_a_finite_result_equal_to_the_reference(x_s, goals, horizons, lo, width, n):
-    model = simple_model(2, mu_b=0.01)
+    model = simple_model(2, jump_mean=0.01)
     grid = [np.linspace(lo, lo + width, n), np.linspace(lo - 0.1, lo + 0.5 * width, n + 1)]
     if n == 1:
         grid[0] = np.array([lo])
@@ -219,19 +220,21 @@ def test_any_finite_input_gives_a_finite_result_equal_to_the_reference(x_s, goal
 
 
 # --------------------------------------------------------------------------- calibration
-def simulate_futures(rng, starts, goals, horizons, *, theta, sigma2, lam, sigma_b2, dt=0.05, substeps=20):
+def simulate_futures(
+    rng, starts, goals, horizons, *, theta, diffusion, jump_rate, jump_var, dt=0.05, substeps=20
+):
     """True futures of dX = theta (g - X) dt + sigma dW + beta dP by Euler–Maruyama.
 
     The continuous-time process: ``substeps`` steps per ``dt`` (2.5 ms here, theta h = 0.006),
-    per-axis Poisson jump counts per substep, each jump N(0, sigma_b2), axes independent.
+    per-axis Poisson jump counts per substep, each jump N(0, jump_var), axes independent.
     """
     h = dt / substeps
     record = {round(t / h): t for t in horizons}
     x, out = starts.copy(), {}
     for i in range(1, max(record) + 1):
-        k = rng.poisson(lam * h, x.shape)
-        x = x + theta * (goals - x) * h + np.sqrt(sigma2 * h) * rng.standard_normal(x.shape)
-        x = x + np.sqrt(k * sigma_b2) * rng.standard_normal(x.shape)
+        k = rng.poisson(jump_rate * h, x.shape)
+        x = x + theta * (goals - x) * h + np.sqrt(diffusion * h) * rng.standard_normal(x.shape)
+        x = x + np.sqrt(k * jump_var) * rng.standard_normal(x.shape)
         if i in record:
             out[record[i]] = x.copy()
     return out
@@ -243,7 +246,7 @@ def trials():
     rng = np.random.default_rng(20240611)
     starts = rng.uniform(-0.3, 0.3, (n, d))
     goals = rng.uniform(-0.3, 0.3, (n, d))
-    p = {"theta": THETA, "sigma2": SIGMA2, "lam": LAM, "sigma_b2": SIGMA_B2}
+    p = {"theta": THETA, "diffusion": SIGMA2, "jump_rate": LAM, "jump_var": SIGMA_B2}
     futures = simulate_futures(rng, starts, goals, (0.5, 1.0, 2.0), **p)
     return simple_model(d), starts, goals, futures
 
@@ -279,7 +282,7 @@ def test_propagated_calibration_on_4000_trials():
     n, d = 4000, 3
     rng = np.random.default_rng(11)
     starts, goals = rng.uniform(-0.3, 0.3, (n, d)), rng.uniform(-0.3, 0.3, (n, d))
-    p = {"theta": THETA, "sigma2": SIGMA2, "lam": LAM, "sigma_b2": SIGMA_B2}
+    p = {"theta": THETA, "diffusion": SIGMA2, "jump_rate": LAM, "jump_var": SIGMA_B2}
     futures = simulate_futures(rng, starts, goals, (0.5, 1.0, 2.0), **p)
     for h in (0.5, 1.0, 2.0):
         assert (
@@ -307,8 +310,7 @@ def test_translation_invariance(form):
     model, goals = per_goal_model(3)
     x_s, grid = np.array([0.02, 0.0, -0.01]), small_grid(3)
     c = np.array([0.37, -0.21, 0.05])
-    params = {k: model.get_params()[k] for k in ("theta", "sigma2", "lam", "sigma_b2", "mu_b")}
-    moved = LinearOperator(**params, goals=goals + c)
+    moved = LinearOperator(model.params, goals=goals + c)
     a = reachability(model, x_s, goals, [0.2, 1.0], grid, form)
     b = reachability(
         moved, x_s + c, goals + c, [0.2, 1.0], [g + ci for g, ci in zip(grid, c, strict=True)], form
@@ -320,10 +322,7 @@ def test_translation_invariance(form):
 def test_axis_permutation_invariance():
     model, goals = per_goal_model(3)
     perm = [2, 0, 1]
-    params = {
-        k: np.asarray(model.get_params()[k])[:, perm] for k in ("theta", "sigma2", "lam", "sigma_b2", "mu_b")
-    }
-    permuted = LinearOperator(**params, goals=goals[:, perm])
+    permuted = LinearOperator({k: v[:, perm] for k, v in model.table_.items()}, goals=goals[:, perm])
     x_s, grid = np.array([0.02, 0.0, -0.01]), small_grid(3)
     a = reachability(model, x_s, goals, [0.3, 1.1], grid, "propagated")
     b = reachability(permuted, x_s[perm], goals[:, perm], [0.3, 1.1], [grid[i] for i in perm], "propagated")
