@@ -8,10 +8,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from psychic import load_trajectory, simulate_operator
+from psychic import load_model, load_trajectory, simulate_operator
 from psychic.cli import main
 from psychic.nll import NLLOperator
-from psychic.operator import load_model
 from psychic.sindy import SindyOperator
 
 SEED, DURATION = 2, 240.0
@@ -92,7 +91,7 @@ def test_fit_nll_gives_positive_drift_rates_per_goal(fitted):
     # positive for every goal and axis, and below the simulator's 2.5 /s (its drift gain is <= 1)
     assert np.all(theta > 0.5) and np.all(theta < 2.5)
     assert model.weights_.sum() == pytest.approx(1.0, abs=1e-9)
-    assert np.all(model.params_["sigma2"] > 0)
+    assert np.all(model.params_["diffusion"] > 0)
 
 
 _REGION = re.compile(r"t \+ ([\d.]+) s: .*?(\d+)% region ([\d.]+) cm\^3; goals inside: (.*)$")
