@@ -1,6 +1,7 @@
 """Simulated operators with ground truth: the project's test and demo data source.
 
-Each axis of the hand follows the jump-drift-diffusion process of eq 1 of Bowman & Zhang,
+Each axis of the hand follows the jump-drift-diffusion model of Bowman & Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm",
 
     dX = theta (g - X) dt + sigma dW + beta dP,
 
@@ -12,9 +13,10 @@ known jump size). Jumps arrive per axis at ``jump_rate`` and synchronously on al
 Hesitations switch the drift off for ``hesitation_s`` seconds; after reaching a goal the
 operator dwells (settles) for ``dwell_s`` seconds before the next one.
 
-The integration is Euler-Maruyama with ``substeps`` steps per sample; with ``substeps=1`` the
-sampled increments have exactly the moments the parameters state (drift held over the step,
-as eq 3 does), which the tests check.
+:func:`simulate_operator` steps a :class:`psychic.HandProcess` open loop (the operator steers the
+hand itself) and records what it did. The integration is Euler-Maruyama with ``substeps`` steps
+per sample; with ``substeps=1`` the sampled increments have exactly the moments the parameters
+state (drift held over the step, as eq 3 does), which the tests check.
 """
 
 from __future__ import annotations
@@ -35,15 +37,14 @@ from ._validation import (
     check_rng,
 )
 from .exceptions import ValidationError
+from .hand import SCENARIOS, HandProcess, default_start, draw_step_noise
 from .operator_params import OperatorParams
 from .trajectory import Trajectory
 
 __all__ = ["SCENARIOS", "GroundTruth", "Simulated", "default_goals", "simulate_operator"]
 
-SCENARIOS = ("single-goal", "two-goal", "change-of-mind", "tour")
 
 _GOALS_3D = np.array([[0.30, 0.25, 0.05], [-0.25, -0.20, 0.12], [0.10, -0.30, 0.20]])
-_START_3D = np.array([0.0, 0.0, 0.25])
 
 
 def default_goals(n_axes: int = 3) -> np.ndarray:
@@ -99,15 +100,6 @@ class GroundTruth:
 class Simulated:
     trajectory: Trajectory
     truth: GroundTruth
-
-
-def _goal_sequence(scenario: str, n_goals: int, rng: np.random.Generator) -> list[int]:
-    if scenario == "single-goal":
-        return [int(rng.integers(n_goals))]
-    if n_goals < 2:
-        raise ValidationError(f"goals: scenario {scenario!r} needs at least 2 known goals, got {n_goals}")
-    first, second = (int(i) for i in rng.choice(n_goals, size=2, replace=False))
-    return [first, second]
 
 
 def simulate_operator(
@@ -172,12 +164,8 @@ def simulate_operator(
     known = default_goals(d) if goals is None else as_array("goals", goals, ndim=2)
     if known.shape[1] != d:
         raise ValidationError(f"goals: expected shape (K, {d}) for n_axes={d}, got {known.shape}")
-    x0 = (
-        (_START_3D[:d].copy() if d <= 3 else np.zeros(d))
-        if start is None
-        else as_array("start", start, shape=(d,))
-    )
-    op = OperatorParams.make(
+    x0 = default_start(d) if start is None else as_array("start", start, shape=(d,))
+    params = OperatorParams.make(
         d,
         theta=theta,
         diffusion=diffusion,
@@ -192,9 +180,6 @@ def simulate_operator(
         reach_tol=reach_tol,
         switch_fraction=switch_fraction,
     )
-    theta_, sigma_, lam_, sb_ = op.theta, np.sqrt(op.diffusion), op.jump_rate, np.sqrt(op.jump_var)
-    sync, jump_dist, hes_rate, hes_dur = op.sync_rate, op.jump_dist, op.hesitation_rate, op.hesitation_s
-    onset, dwell, reach_tol, switch_fraction = op.onset_s, op.dwell_s, op.reach_tol, op.switch_fraction
     substeps = as_int("substeps", substeps, minimum=1)
     jitter = as_fraction("jitter", jitter)
     if jitter > 0.9:
@@ -207,127 +192,49 @@ def simulate_operator(
     if scenario == "tour" and duration is None:
         duration = 60.0
 
-    if goal_sequence is not None:
-        seq = [
-            as_int("goal_sequence[i]", int(i) if isinstance(i, np.integer) else i, minimum=0)
-            for i in goal_sequence
-        ]
-        if not seq or max(seq) >= known.shape[0]:
-            raise ValidationError(
-                f"goal_sequence: expected indices into {known.shape[0]} goals, got {list(goal_sequence)}"
-            )
-    elif scenario == "tour":
-        seq = [int(gen.integers(known.shape[0]))]
-    else:
-        seq = _goal_sequence(scenario, known.shape[0], gen)
-
-    # A hard cap so a scenario that never completes (huge noise, tiny theta) still ends.
-    max_reach = 8.0 / max(float(theta_.min()), 1e-3)
+    # The goal sequence is drawn first, then every step's randomness in blocks (draw_step_noise),
+    # then the tour's later goals as it goes, then the dropped samples: the order of the draws,
+    # hence the record a seed gives, is fixed.
+    hand = HandProcess(params, known, goal_sequence, scenario=scenario, rng=gen, substeps=substeps, start=x0)
     if duration is not None:
         n_steps = int(np.ceil(duration / dt))
     else:
-        n_steps = int(np.ceil((len(seq) * (max_reach + dwell) + 1.0) / dt))
+        n_steps = int(np.ceil((len(hand.goal_sequence) * (hand.max_reach_s + params.dwell_s) + 1.0) / dt))
     n_steps = max(n_steps, 2)
-
-    # Sampling intervals (irregular with jitter) and everything random, drawn up front.
     steps = dt * (1.0 + jitter * gen.uniform(-1.0, 1.0, n_steps)) if jitter > 0 else np.full(n_steps, dt)
-    noise = gen.standard_normal((n_steps, substeps, d))
-    hes_u = gen.uniform(size=n_steps)
-
-    def jump_sizes_from(counts: np.ndarray) -> np.ndarray:
-        """Total jump per (substep, axis) from Poisson counts, in units of jump_std."""
-        if jump_dist == "normal":
-            return np.sqrt(counts) * gen.standard_normal(counts.shape)
-        return (2.0 * gen.binomial(counts, 0.5) - counts).astype(float)  # sum of random signs
-
-    h_sub = np.repeat(steps / substeps, substeps)[:, None]
-    axis_counts = gen.poisson(lam_ * h_sub)  # (n_steps*substeps, D)
-    sync_counts = gen.poisson(sync * h_sub)  # (n_steps*substeps, 1), one event hits every axis
-    axis_j = (jump_sizes_from(axis_counts) * sb_).reshape(n_steps, substeps, d)
-    sync_j = (jump_sizes_from(np.broadcast_to(sync_counts, axis_counts.shape).copy()) * sb_).reshape(
-        n_steps, substeps, d
-    )
-    sync_count = (sync_counts > 0).reshape(n_steps, substeps)
-    axis_any = (axis_counts > 0).reshape(n_steps, substeps, d)
+    noise = draw_step_noise(params, steps, substeps=substeps, rng=gen)
 
     x = np.empty((n_steps + 1, d))
     x[0] = x0
     goal_idx = np.empty(n_steps + 1, dtype=int)
     hesitating = np.zeros(n_steps + 1, dtype=bool)
     dwelling = np.zeros(n_steps + 1, dtype=bool)
-    jump_sizes = np.zeros((n_steps, d))
+    jump_displacement = np.zeros((n_steps, d))
     drift = np.zeros((n_steps, d))
-    gain = lead = 0.0  # drift gain through a critically damped (second-order) filter
+    jumped = np.zeros((n_steps, d), dtype=bool)
     sync_mask = np.zeros(n_steps, dtype=bool)
-
-    stage = 0  # index into seq
-    phase = "reach"
-    phase_left = 0.0  # seconds left in a dwell or hesitation
-    reach_start = x0.copy()
-    reach_time = 0.0
-    switched = scenario != "change-of-mind"
     last = n_steps
     for i in range(n_steps):
-        g = known[seq[stage]]
-        goal_idx[i] = seq[stage]
-        hesitating[i] = phase == "hesitate"
-        dwelling[i] = phase == "dwell"
-        h = steps[i] / substeps
-        target = 0.0 if phase == "hesitate" else 1.0
-        relax = 1.0 - np.exp(-h / onset) if onset > 0 else 1.0
-        xi = x[i].copy()
-        for s in range(substeps):
-            lead += (target - lead) * relax
-            gain += (lead - gain) * relax
-            mu = gain * theta_ * (g - xi)
-            drift[i] += mu / substeps
-            xi = xi + mu * h + sigma_ * np.sqrt(h) * noise[i, s] + axis_j[i, s] + sync_j[i, s]
-        x[i + 1] = xi
-        jump_sizes[i] = (axis_j[i] + sync_j[i]).sum(axis=0)
-        sync_mask[i] = bool(sync_count[i].any())
-
-        # Scenario logic, decided at the end of each sample interval.
-        reach_time += steps[i]
-        dist = float(np.linalg.norm(xi - g))
-        if phase == "reach":
-            if not switched and scenario == "change-of-mind":
-                total = float(np.linalg.norm(g - reach_start))
-                if total == 0 or dist <= (1.0 - switch_fraction) * total:
-                    stage, switched = 1, True
-                    reach_start, reach_time, gain, lead = xi.copy(), 0.0, 0.0, 0.0
-                    continue
-            if dist < reach_tol or reach_time > max_reach:
-                phase, phase_left = "dwell", dwell
-            elif hes_rate > 0 and hes_u[i] < 1.0 - np.exp(-hes_rate * steps[i]):
-                phase, phase_left = "hesitate", hes_dur
-        elif phase == "hesitate":
-            phase_left -= steps[i]
-            if phase_left <= 0:
-                phase = "reach"
-        elif phase == "dwell":
-            phase_left -= steps[i]
-            if phase_left <= 0:
-                if stage + 1 < len(seq):
-                    stage += 1
-                elif scenario == "tour":
-                    options = [k for k in range(known.shape[0]) if k != seq[stage]] or [seq[stage]]
-                    seq.append(int(gen.choice(options)))
-                    stage += 1
-                elif duration is None:
-                    last = i + 1
-                    break
-                else:
-                    continue  # stay settled until the record ends
-                phase, reach_start, reach_time, gain, lead = "reach", xi.copy(), 0.0, 0.0, 0.0
-    goal_idx[last] = seq[stage]
-    hesitating[last] = phase == "hesitate"
-    dwelling[last] = phase == "dwell"
+        intent = hand.observe()
+        if intent.done and duration is None:
+            last = i
+            break
+        goal_idx[i], hesitating[i], dwelling[i] = intent.goal_index, intent.hesitating, intent.dwelling
+        step = hand.step(steps[i], noise=noise[i])
+        x[i + 1], drift[i], jump_displacement[i] = step.x, step.drift, step.jump_displacement
+        jumped[i], sync_mask[i] = step.jumped, step.synchronous
+    intent = hand.observe()
+    goal_idx[last], hesitating[last], dwelling[last] = intent.goal_index, intent.hesitating, intent.dwelling
 
     n = last + 1
     t = np.concatenate([[0.0], np.cumsum(steps[:last])])
     x, goal_idx, hesitating, dwelling = x[:n], goal_idx[:n], hesitating[:n], dwelling[:n]
-    jump_sizes, sync_mask, drift = jump_sizes[:last], sync_mask[:last], drift[:last]
-    jumped = np.any(axis_any[:last], axis=1) | np.any(sync_count[:last], axis=1)[:, None]
+    jump_displacement, sync_mask, drift, jumped = (
+        jump_displacement[:last],
+        sync_mask[:last],
+        drift[:last],
+        jumped[:last],
+    )
 
     if dropout > 0:
         keep = gen.uniform(size=n) >= dropout
@@ -335,7 +242,9 @@ def simulate_operator(
         idx = np.flatnonzero(keep)
         # Merge the per-step truth over the dropped samples between kept ones.
         jumped = np.logical_or.reduceat(jumped, idx[:-1], axis=0) if len(idx) > 1 else jumped[:0]
-        jump_sizes = np.add.reduceat(jump_sizes, idx[:-1], axis=0) if len(idx) > 1 else jump_sizes[:0]
+        jump_displacement = (
+            np.add.reduceat(jump_displacement, idx[:-1], axis=0) if len(idx) > 1 else jump_displacement[:0]
+        )
         # mean drift over each merged interval, weighted by the sub-interval lengths
         w = steps[:last, None]
         drift = np.add.reduceat(drift * w, idx[:-1], axis=0) / np.add.reduceat(w, idx[:-1], axis=0)
@@ -353,15 +262,15 @@ def simulate_operator(
         goal=known[goal_idx],
         goal_index=goal_idx,
         jumps=jumped,
-        jump_displacement=jump_sizes,
+        jump_displacement=jump_displacement,
         drift=drift,
         synchronous=sync_mask,
         hesitating=hesitating,
         dwelling=dwelling,
-        params=op,
+        params=params,
         scenario=scenario,
         dt=dt,
-        goal_sequence=tuple(seq[: stage + 1]),
+        goal_sequence=tuple(hand.goal_sequence[: hand.stage + 1]),
         substeps=substeps,
         jitter=jitter,
         dropout=dropout,
