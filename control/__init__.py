@@ -18,6 +18,7 @@ if __name__ != "psychic.control":  # pragma: no cover - exercised by a subproces
 
 from .arbitration import NO_JUMP, Arbitration, JumpMemory, arbitration, confidence_ramp
 from .base import Controller
+from .baselines import DirectTeleop, HindsightAssistance, PolicyBlending
 from .command import FALLBACKS, Command
 from .config import MPCConfig
 from .gate import Gate, Proposal
@@ -32,10 +33,13 @@ __all__ = [
     "Arbitration",
     "Command",
     "Controller",
+    "DirectTeleop",
     "Gate",
+    "HindsightAssistance",
     "JumpMemory",
     "MPCConfig",
     "OperatorDynamics",
+    "PolicyBlending",
     "Proposal",
     "QPData",
     "QPStructure",

@@ -22,7 +22,8 @@ class Command:
     plan : (N+1, D) the robot positions the command belongs to, from the current position (m).
     rollout : (N+1, D) the operator's predicted hand (mean) that was tracked (m); the held hand
         (or the robot's position, with no operator input) where nothing was predicted.
-    alpha : the arbitration level used, in [0, alpha_max].
+    alpha : the arbitration level used: in [0, alpha_max] for the MPC and PolicyBlending; for
+        HindsightAssistance the belief mass behind its assistance. 0 after a fallback.
     goal : (D,) the assisted goal (m), or None when nothing was assisted toward.
     status : the solver's status (``"solved"``, ``"primal_infeasible"``, ...), ``"policy"`` for
         the baselines, or the reason no solve happened (``"error"``, ``"invalid_data"``).

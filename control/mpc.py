@@ -29,7 +29,7 @@ from .gate import Proposal
 from .inputs import StepInput
 from .limits import sane
 from .operator_dynamics import OperatorDynamics
-from .qp import QPData, QPStructure, build_qp, qp_data, split_solution, track_weights
+from .qp import QPData, QPStructure, build_qp, qp_data, split_solution, track_weights, violation
 from .solver import OSQPSolver
 
 __all__ = ["LastProblem", "SharedControlMPC"]
@@ -143,7 +143,7 @@ class SharedControlMPC(Controller):
             self._z = self._y = None
             return Proposal(None, None, None, rollout, res.status, res.acceptable, res.inaccurate,
                             res.run_time, math.inf, arb, followed)  # fmt: skip
-        viol = self._violation(z, data)
+        viol = violation(self.qp, data, z)
         plan, _, accels = split_solution(self.qp, z, inp.p)
         ok = res.acceptable and viol <= cfg.bound_tol
         self._z, self._y = (z, res.y) if ok else (None, None)
@@ -158,11 +158,6 @@ class SharedControlMPC(Controller):
         except (TypeError, ValueError):
             return inp.hand
         return g if g.shape == inp.hand.shape and sane(g) else inp.hand
-
-    def _violation(self, z: np.ndarray, data: QPData) -> float:
-        """Largest violation of ``l <= A z <= u``."""
-        az = self.qp.A @ z
-        return float(max(np.max(data.l - az), np.max(az - data.u), 0.0))
 
     def _shifted(self, z: np.ndarray | None) -> np.ndarray | None:
         """The previous solution one step on (last step repeated): the warm start."""

@@ -4,16 +4,20 @@ Robot: a point double integrator per axis, exact over a step of dt (zero-order h
 
     p_{k+1} = p_k + dt v_k + dt²/2 a_k,      v_{k+1} = v_k + dt a_k.
 
-Decision variables ``z = [p_1..p_N, v_1..v_N, a_0..a_{N-1}]`` (each block (N, D), row-major:
-step, then axis); ``p_0, v_0`` (the measured state) and the previous command ``a_{-1}`` are data.
+Decision variables ``z = [p_1..p_N, dt v_1..dt v_N, dt² a_0..dt² a_{N-1}]`` (each block (N, D),
+row-major: step, then axis): velocity and acceleration enter as the displacements they cause
+per step, in metres like the positions. In m/s and m/s² the dynamics' coefficients span
+1 to dt²/2 = 1.25e-3 and the cost's diagonal 2 to 2R; ADMM then needed over 7000 iterations
+on a saturated reach that takes it under 1000 in these units. ``p_0, v_0`` (the measured
+state) and the previous command ``a_{-1}`` are data.
 Cost, with ĥ_k the operator's predicted hand and g* the assisted goal,
 
     sum_{k=1..N} sum_d w_kd (p_kd - ĥ_kd)² + alpha Q ||p_k - g*||²
       + sum_{k=0..N-1} R ||a_k||² + S ||a_k - a_{k-1}||²,
 
-as ``½ zᵀ P z + qᵀ z + c``. Constraints ``l <= A z <= u``: the dynamics (equalities), the
-workspace box on p_k, ``|v_k| <= max_speed``, ``|a_k| <= max_accel`` and
-``|a_k - a_{k-1}| <= max_jerk dt``.
+as ``½ zᵀ P z + qᵀ z + c``. Constraints ``l <= A z <= u``, each row in its physical unit: the
+dynamics (equalities), the workspace box on p_k, ``|v_k| <= max_speed``, ``|a_k| <= max_accel``
+and ``|a_k - a_{k-1}| <= max_jerk dt``.
 
 ``A`` is constant. ``P``'s sparsity is fixed (every p diagonal entry is stored even when its
 weight is 0), so per step only ``q``, ``l``, ``u`` and ``P``'s values ``Px`` change:
@@ -29,7 +33,10 @@ import scipy.sparse as sp
 
 from .config import MPCConfig
 
-__all__ = ["QPData", "QPStructure", "build_qp", "objective", "qp_data", "split_solution", "track_weights"]
+__all__ = [
+    "QPData", "QPStructure", "build_qp", "objective", "qp_data", "split_solution", "track_weights",
+    "violation",
+]  # fmt: skip
 
 
 class QPStructure(NamedTuple):
@@ -74,11 +81,14 @@ def build_qp(config: MPCConfig) -> QPStructure:
     nz = 3 * nd
     eye = sp.identity(nd, format="csr")
     shift = sp.kron(sp.eye(n, k=-1), sp.identity(d), format="csr")  # row k picks step k-1
-    # dynamics: p_{k+1} - p_k - dt v_k - dt²/2 a_k = 0, with p_0 and v_0 moved to the bounds
-    dyn_p = sp.hstack([eye - shift, -dt * shift, -0.5 * dt**2 * eye])
-    dyn_v = sp.hstack([sp.csr_matrix((nd, nd)), eye - shift, -dt * eye])
-    box = sp.identity(nz, format="csr")
-    jerk = sp.hstack([sp.csr_matrix((nd, 2 * nd)), eye - shift])
+    # dynamics p_{k+1} = p_k + V_k + A_k / 2 (m) and (V_{k+1} - V_k - A_k) / dt = 0 (m/s), with
+    # V = dt v, A = dt² a; p_0 and v_0 move to the bounds of the first rows. Every row is in
+    # its physical unit (m, m/s, m/s²): OSQP's equilibration converges far faster from there
+    # than from rows in the scaled unit (measured on saturated reaches).
+    dyn_p = sp.hstack([eye - shift, -shift, -0.5 * eye])
+    dyn_v = sp.hstack([sp.csr_matrix((nd, nd)), eye - shift, -eye]) / dt
+    box = sp.diags(np.concatenate([np.ones(nd), np.full(nd, 1 / dt), np.full(nd, 1 / dt**2)]), format="csr")
+    jerk = sp.hstack([sp.csr_matrix((nd, 2 * nd)), eye - shift]) / dt**2
     A = sp.vstack([dyn_p, dyn_v, box, jerk], format="csc")
     A.sort_indices()
 
@@ -91,8 +101,9 @@ def build_qp(config: MPCConfig) -> QPStructure:
     l = np.concatenate([zeros, lo, -vmax, -amax, -jmax])  # noqa: E741
     u = np.concatenate([zeros, hi, vmax, amax, jmax])
 
-    # P: p diagonal (tracking + goal), a block R I + S DᵀD (tridiagonal per axis)
-    R, S = config.accel_weight, config.jerk_weight
+    # P: p diagonal (tracking + goal), a block R I + S DᵀD (tridiagonal per axis), in the
+    # scaled acceleration: R a² = (R / dt⁴) (dt² a)²
+    R, S = config.accel_weight / dt**4, config.jerk_weight / dt**4
     a_idx = np.arange(2 * nd, 3 * nd)
     last = np.zeros(nd, dtype=bool)
     last[-d:] = True
@@ -151,14 +162,16 @@ def qp_data(
     q = np.zeros(3 * nd)
     q[:nd] = (-2.0 * (weights * target + aq * goal)).ravel()
     a0 = qp.a_slice.start
-    q[a0 : a0 + d] = -2.0 * qp.jerk_weight * a_prev
+    dt2 = qp.dt**2
+    a_prev_s = dt2 * a_prev  # the previous command in the scaled unit
+    q[a0 : a0 + d] = -2.0 * qp.jerk_weight * a_prev_s
     l, u = qp.l.copy(), qp.u.copy()  # noqa: E741
-    l[:d] = u[:d] = p0 + qp.dt * v0  # rows of p_1 = p_0 + dt v_0 + dt²/2 a_0
-    l[nd : nd + d] = u[nd : nd + d] = v0  # rows of v_1 = v_0 + dt a_0
+    l[:d] = u[:d] = p0 + qp.dt * v0  # rows of p_1 = p_0 + V_0 + A_0 / 2
+    l[nd : nd + d] = u[nd : nd + d] = v0  # rows of (V_1 - A_0) / dt = v_0
     j0 = qp.row_j0.start
-    l[j0 : j0 + d] += a_prev
+    l[j0 : j0 + d] += a_prev  # rows of (A_0 - A_prev) / dt², A_prev in the bounds
     u[j0 : j0 + d] += a_prev
-    c = float((weights * target**2).sum() + n * aq * goal @ goal + qp.jerk_weight * a_prev @ a_prev)
+    c = float((weights * target**2).sum() + n * aq * goal @ goal + qp.jerk_weight * a_prev_s @ a_prev_s)
     return QPData(values[qp.px_order], q, l, u, c)
 
 
@@ -172,7 +185,14 @@ def objective(qp: QPStructure, data: QPData, z: np.ndarray) -> float:
 def split_solution(
     qp: QPStructure, z: np.ndarray, p0: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Plan positions (N+1, D) from ``p0``, velocities (N, D) and accelerations (N, D) of ``z``."""
+    """Plan positions (N+1, D) from ``p0`` (m), velocities (N, D) (m/s) and accelerations (N, D)
+    (m/s²) of a solution ``z`` (its velocity and acceleration blocks are scaled by dt and dt²)."""
     d, n = qp.n_axes, qp.horizon
     plan = np.vstack([p0, z[qp.p_slice].reshape(n, d)])
-    return plan, z[qp.v_slice].reshape(n, d), z[qp.a_slice].reshape(n, d)
+    return plan, z[qp.v_slice].reshape(n, d) / qp.dt, z[qp.a_slice].reshape(n, d) / qp.dt**2
+
+
+def violation(qp: QPStructure, data: QPData, z: np.ndarray) -> float:
+    """Largest violation of ``l <= A z <= u`` by ``z``, each row in its unit (m, m/s, m/s²)."""
+    az = qp.A @ z
+    return float(max(np.max(data.l - az), np.max(az - data.u), 0.0))

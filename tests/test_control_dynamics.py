@@ -1,0 +1,144 @@
+"""The CasADi operator rollout against the numpy ``OperatorModel.rollout`` (to 1e-10), the
+parametric function following other models of one structure, and bad models."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from psychic.control import OperatorDynamics, SharedControlMPC, operator_function
+
+import psychic
+
+N, DT = 20, 0.05
+
+
+@pytest.fixture(scope="module")
+def two_goal(sim):
+    return sim("two-goal", 0)
+
+
+@pytest.fixture(scope="module")
+def sindy(two_goal):
+    return psychic.SindyOperator().fit(two_goal.trajectory, two_goal.truth.goal)
+
+
+@pytest.fixture(scope="module")
+def sindy2(two_goal):
+    """A quadratic drift: the Jacobian changes along the rollout."""
+    return psychic.SindyOperator(degree=2).fit(two_goal.trajectory, two_goal.truth.goal)
+
+
+@pytest.fixture(scope="module")
+def online_beliefs(two_goal):
+    traj = two_goal.trajectory
+    oi = psychic.OnlineInference(DT, goals=traj.goals, mode="det")
+    return [oi.update(t, x) for t, x in zip(traj.t, traj.x, strict=True)]
+
+
+def _starts(traj):
+    return [(traj.x[i], traj.goals[i % len(traj.goals)]) for i in (0, 17, 40, 77, 110)]
+
+
+@pytest.mark.parametrize("which", ["sindy", "sindy2", "linear"])
+def test_casadi_rollout_equals_numpy_rollout(which, sindy, sindy2, two_goal):
+    model = {"sindy": sindy, "sindy2": sindy2, "linear": None}[which]
+    if model is None:
+        model = psychic.LinearOperator.from_truth(two_goal.truth.params)
+    dyn = OperatorDynamics(model, N, DT)
+    for x0, g in _starts(two_goal.trajectory):
+        mean, var = dyn.rollout(x0, g)
+        ref = model.rollout(x0, g, N, DT)
+        np.testing.assert_allclose(mean, ref.mean, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(var, ref.var, rtol=0, atol=1e-10)
+        assert np.all(var[1:] > 0)
+
+
+def test_rollout_with_jump_mean_matches_numpy(two_goal):
+    """Jumps enter the moments: a nonzero jump mean shifts the mean and adds mu_b² to the variance."""
+    params = psychic.LinearOperator.from_truth(two_goal.truth.params).params
+    p = dataclasses.replace(params, jump_mean=np.array([0.01, -0.02, 0.005]))
+    model = psychic.LinearOperator(p)
+    dyn = OperatorDynamics(model, N, DT)
+    x0, g = two_goal.trajectory.x[5], two_goal.trajectory.goals[1]
+    mean, var = dyn.rollout(x0, g)
+    ref = model.rollout(x0, g, N, DT)
+    np.testing.assert_allclose(mean, ref.mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(var, ref.var, rtol=0, atol=1e-10)
+    zero = OperatorDynamics(psychic.LinearOperator(params), N, DT)
+    assert np.max(np.abs(zero.rollout(x0, g)[0] - mean)) > 1e-3
+
+
+def test_parametric_function_follows_belief_models(sindy, online_beliefs, two_goal):
+    """One function built from the offline model evaluates each online snapshot's own terms."""
+    op = operator_function(sindy)
+    f = op.function
+    dyn = OperatorDynamics(sindy, N, DT)
+    rng = np.random.default_rng(0)
+    followed = 0
+    for b in online_beliefs[30::15]:
+        m = b.model
+        p = dyn.parameters_for(m)
+        assert p is not None, "every online snapshot shares the offline SINDy structure"
+        np.testing.assert_array_equal(p, m.parameter_vector())
+        x = rng.uniform(-0.3, 0.3, (5, 3))
+        g = rng.uniform(-0.3, 0.3, (5, 3))
+        for xi, gi in zip(x, g, strict=True):
+            out = dict(zip(f.name_out(), f.call([xi, gi, p]), strict=True))
+            for name in ("drift", "diffusion", "jump_rate", "jump_var", "jump_mean"):
+                want = getattr(m, name)(xi, gi)[0]
+                np.testing.assert_allclose(np.asarray(out[name]).ravel(), want, rtol=0, atol=1e-10)
+        mean, var = dyn.rollout(b.goal * 0 + two_goal.trajectory.x[40], b.goal, p)
+        ref = m.rollout(two_goal.trajectory.x[40], b.goal, N, DT)
+        np.testing.assert_allclose(mean, ref.mean, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(var, ref.var, rtol=0, atol=1e-10)
+        followed += 1
+    assert followed >= 5
+
+
+def test_a_model_of_another_structure_is_not_followed(sindy, sindy2):
+    dyn = OperatorDynamics(sindy, N, DT)
+    assert dyn.parameters_for(sindy2) is None
+    assert dyn.parameters_for(None) is None
+    np.testing.assert_array_equal(dyn.parameters_for(sindy), sindy.parameter_vector())
+
+
+class _NoCasadi:
+    n_features_in_ = 3
+
+
+class _PlainOnly:
+    """A model whose export takes no ``parametric`` argument: used with coefficients baked in."""
+
+    n_features_in_ = 3
+
+    def __init__(self, model):
+        self._m = model
+
+    def to_casadi(self):
+        return self._m.to_casadi()
+
+
+def test_a_model_without_to_casadi_is_refused():
+    with pytest.raises(psychic.ValidationError, match="model"):
+        SharedControlMPC(_NoCasadi())
+    with pytest.raises(psychic.ValidationError, match="model"):
+        OperatorDynamics(object(), N, DT)
+    with pytest.raises(psychic.ValidationError, match="model"):
+        SharedControlMPC(psychic.SindyOperator())  # not fitted
+
+
+def test_a_plain_export_works_with_baked_in_coefficients(sindy, two_goal):
+    dyn = OperatorDynamics(_PlainOnly(sindy), N, DT)
+    assert dyn.parameters.size == 0 and dyn.parameters_for(sindy) is None
+    x0, g = two_goal.trajectory.x[3], two_goal.trajectory.goals[0]
+    ref = sindy.rollout(x0, g, N, DT)
+    mean, var = dyn.rollout(x0, g)
+    np.testing.assert_allclose(mean, ref.mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(var, ref.var, rtol=0, atol=1e-10)
+
+
+def test_config_axes_must_match_the_model(sindy):
+    with pytest.raises(psychic.ValidationError, match="n_axes"):
+        SharedControlMPC(sindy, psychic.control.MPCConfig(n_axes=2))
