@@ -11,19 +11,38 @@ if __name__ != "psychic.sim":  # pragma: no cover - exercised by a subprocess te
         "install the project (pip install -e .) and use 'import psychic.sim'."
     )
 
+from .controllers import CONTROLLER_NAMES, make_controller, scene_config
+from .episode import INFERENCE_MODES, Episode, EpisodeRecord, run_episode
+from .metrics import METRIC_NAMES, EpisodeMetrics
+from .operator import OPERATOR_KINDS, OperatorStep, SimulatedOperator, draw_operator_params
 from .physics import MAX_ACCELERATION, Physics, RobotState
+from .recording import write_recording
 from .scenes import SCENE_NAMES, Scene, make_scene
 from .task import PickPlaceTask, ReachTask, Task, make_task
 
 __all__ = [
+    "CONTROLLER_NAMES",
+    "INFERENCE_MODES",
     "MAX_ACCELERATION",
+    "METRIC_NAMES",
+    "OPERATOR_KINDS",
     "SCENE_NAMES",
+    "Episode",
+    "EpisodeMetrics",
+    "EpisodeRecord",
+    "OperatorStep",
     "Physics",
     "PickPlaceTask",
     "ReachTask",
     "RobotState",
     "Scene",
+    "SimulatedOperator",
     "Task",
+    "draw_operator_params",
+    "make_controller",
     "make_scene",
     "make_task",
+    "run_episode",
+    "scene_config",
+    "write_recording",
 ]

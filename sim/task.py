@@ -47,15 +47,15 @@ class Task:
         self.success_time = float("nan")
         self._near_since: float | None = None
 
-    def _held_near(self, physics: Physics, point: np.ndarray) -> bool:
+    def _held_near(self, physics: Physics, point: np.ndarray, now: float) -> bool:
         """The end-effector has been within ``reach_tol`` of ``point`` for ``hold_s``."""
         near = float(np.linalg.norm(physics.state.p - point)) < self.scene.reach_tol
         if not near:
             self._near_since = None
             return False
         if self._near_since is None:
-            self._near_since = physics.time
-        return physics.time - self._near_since >= self.hold_s - 1e-9
+            self._near_since = now
+        return now - self._near_since >= self.hold_s - 1e-9
 
     def _target(self, k: int) -> np.ndarray:
         return self.scene.operator_goals[self.scene.targets[k]]
@@ -63,23 +63,29 @@ class Task:
     def _done(self, t: float) -> None:
         self.success, self.success_time = True, t
 
-    def update(self, physics: Physics) -> list[str]:
-        """Advance the task after a control period; returns event labels (e.g. ``"grasp"``)."""
+    def update(self, physics: Physics, t: float | None = None) -> list[str]:
+        """Advance the task after a control period; returns event labels (e.g. ``"grasp"``).
+
+        ``t`` is now (s), the loop's clock; the physics' own time by default.
+        """
+        return self._update(physics, physics.time if t is None else float(t))
+
+    def _update(self, physics: Physics, now: float) -> list[str]:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
 class ReachTask(Task):
     """Reach the targets in order (the last goal of a change of mind, the unlisted goal...)."""
 
-    def update(self, physics: Physics) -> list[str]:
-        if self.success or not self._held_near(physics, self._target(self.stage)):
+    def _update(self, physics: Physics, now: float) -> list[str]:
+        if self.success or not self._held_near(physics, self._target(self.stage), now):
             return []
-        self.target_times[self.stage] = physics.time
+        self.target_times[self.stage] = now
         events = [f"reached target {self.scene.targets[self.stage]}"]
         self.stage += 1
         self._near_since = None
         if self.stage == len(self.scene.targets):
-            self._done(physics.time)
+            self._done(now)
             events.append("success")
         return events
 
@@ -88,45 +94,54 @@ class PickPlaceTask(Task):
     """Grasp the object where it lies, carry it, release it at the place goal, let it settle.
 
     Grasping needs the end-effector held within ``reach_tol`` of the object's centre; releasing
-    needs it held within ``reach_tol`` of the place goal. Success is the released object at
-    rest (speed below ``rest_speed``) within ``place_tol`` of its resting point on the place
-    pedestal (``scene.place_point``, just below the place goal). An object that
-    comes to rest elsewhere can be grasped again.
+    needs it held within ``reach_tol`` of the place goal and slower than ``release_speed`` (m/s)
+    (an operator opens the gripper once the object is over its place, not in passing). Success
+    is the released object at rest (speed below ``rest_speed``) within ``place_tol`` of its
+    resting point on the place pedestal (``scene.place_point``, just below the place goal). An
+    object that comes to rest elsewhere can be grasped again.
     """
 
     def __init__(
-        self, scene: Scene, *, hold_s: float = 0.1, place_tol: float = 0.05, rest_speed: float = 0.02
+        self,
+        scene: Scene,
+        *,
+        hold_s: float = 0.1,
+        place_tol: float = 0.05,
+        rest_speed: float = 0.02,
+        release_speed: float = 0.1,
     ) -> None:
         self.place_tol = as_positive("place_tol", place_tol)
         self.rest_speed = as_positive("rest_speed", rest_speed)
+        self.release_speed = as_positive("release_speed", release_speed)
         super().__init__(scene, hold_s=hold_s)
 
     def reset(self) -> None:
         super().reset()
         self.phase = "pick"  # pick -> carry -> settle -> (done | pick)
 
-    def update(self, physics: Physics) -> list[str]:
+    def _update(self, physics: Physics, now: float) -> list[str]:
         if self.success:
             return []
         obj, _ = physics.object_pose()
         place = self._target(1)
         rest = self.scene.place_point
-        if self.phase == "pick" and self._held_near(physics, obj):
+        if self.phase == "pick" and self._held_near(physics, obj, now):
             physics.grasp()
             self.phase, self._near_since = "carry", None
             if np.isnan(self.target_times[0]):
-                self.target_times[0] = physics.time
+                self.target_times[0] = now
             return ["grasp"]
-        if self.phase == "carry" and self._held_near(physics, place):
+        slow = float(np.linalg.norm(physics.state.v)) < self.release_speed
+        if self.phase == "carry" and self._held_near(physics, place, now) and slow:
             physics.release()
             self.phase, self._near_since = "settle", None
-            self.target_times[1] = physics.time
+            self.target_times[1] = now
             return ["release"]
         if self.phase == "settle":
             speed = float(np.linalg.norm(physics.object_velocity()))
             if speed < self.rest_speed:
                 if np.linalg.norm(obj - rest) < self.place_tol:
-                    self._done(physics.time)
+                    self._done(now)
                     return ["success"]
                 self.phase = "pick"
                 return ["object at rest off the place goal"]
