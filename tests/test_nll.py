@@ -30,10 +30,10 @@ GOALS = default_goals(3)
 # Per-goal (rows) and per-axis (columns) parameters of the eq 3 law, all different, jump means non-zero.
 LAW = {
     "theta": np.array([[1.5, 2.0, 2.5], [3.0, 1.0, 2.0], [2.0, 2.5, 1.5]]),  # 1/s
-    "sigma2": np.array([[4e-4, 2e-4, 3e-4], [3e-4, 5e-4, 2e-4], [2e-4, 3e-4, 4e-4]]),  # m²/s
-    "lam": np.array([[1.0, 0.6, 0.8], [0.8, 1.2, 0.6], [0.6, 0.8, 1.0]]),  # 1/s
-    "sigma_b2": np.array([[6e-4, 9e-4, 4e-4], [4e-4, 6e-4, 9e-4], [9e-4, 4e-4, 6e-4]]),  # m²
-    "mu_b": np.array([[0.02, -0.015, 0.01], [-0.02, 0.015, -0.01], [0.01, 0.02, -0.015]]),  # m
+    "diffusion": np.array([[4e-4, 2e-4, 3e-4], [3e-4, 5e-4, 2e-4], [2e-4, 3e-4, 4e-4]]),  # m²/s
+    "jump_rate": np.array([[1.0, 0.6, 0.8], [0.8, 1.2, 0.6], [0.6, 0.8, 1.0]]),  # 1/s
+    "jump_var": np.array([[6e-4, 9e-4, 4e-4], [4e-4, 6e-4, 9e-4], [9e-4, 4e-4, 6e-4]]),  # m²
+    "jump_mean": np.array([[0.02, -0.015, 0.01], [-0.02, 0.015, -0.01], [0.01, 0.02, -0.015]]),  # m
 }
 DT = 0.05
 
@@ -45,7 +45,7 @@ def law_path(seed: int, duration: float, hold: float = 3.0) -> tuple[Trajectory,
     Returns the trajectory and the goal index of every step (T-1,).
     """
     rng = np.random.default_rng(seed)
-    law = LinearOperator(**LAW, goals=GOALS)
+    law = LinearOperator(LAW, goals=GOALS)
     n, per = round(duration / DT), round(hold / DT)
     seq: list[int] = []
     k = int(rng.integers(3))
@@ -100,16 +100,16 @@ def test_recovers_all_five_parameters_of_eq3(law_fit):
     """
     _, _, m = law_fit
     p = m.params_
-    assert set(p) == {"theta", "sigma2", "lam", "sigma_b2", "mu_b"}
+    assert set(p) == {"theta", "diffusion", "jump_rate", "jump_var", "jump_mean"}
     assert all(v.shape == (3, 3) for v in p.values())
     assert np.array_equal(m.goals_, GOALS)
     assert rel_err(p["theta"], LAW["theta"]).max() < 0.06
-    assert rel_err(p["sigma2"], LAW["sigma2"]).max() < 0.07
-    assert rel_err(p["lam"], LAW["lam"]).max() < 0.35
-    assert rel_err(p["sigma_b2"], LAW["sigma_b2"]).max() < 0.40
-    assert np.abs(p["mu_b"] - LAW["mu_b"]).max() < 0.008
-    assert np.array_equal(np.sign(p["mu_b"]), np.sign(LAW["mu_b"]))
-    for name, tol in (("theta", 0.015), ("sigma2", 0.025), ("lam", 0.08), ("sigma_b2", 0.15)):
+    assert rel_err(p["diffusion"], LAW["diffusion"]).max() < 0.07
+    assert rel_err(p["jump_rate"], LAW["jump_rate"]).max() < 0.35
+    assert rel_err(p["jump_var"], LAW["jump_var"]).max() < 0.40
+    assert np.abs(p["jump_mean"] - LAW["jump_mean"]).max() < 0.008
+    assert np.array_equal(np.sign(p["jump_mean"]), np.sign(LAW["jump_mean"]))
+    for name, tol in (("theta", 0.015), ("diffusion", 0.025), ("jump_rate", 0.08), ("jump_var", 0.15)):
         pooled = np.exp(np.log(p[name] / LAW[name]).mean())
         assert abs(pooled - 1.0) < tol, (name, pooled)
     assert m.converged_ and 1 <= m.n_iter_ < 40
@@ -158,13 +158,13 @@ def test_recovery_on_the_tour_simulator(tour_fit):
     p, est = s.truth.params, m.params_
     for name, key, tol, pooled_tol in (
         ("theta", "theta", 0.06, 0.01),
-        ("sigma2", "diffusion", 0.07, 0.015),
-        ("lam", "total_jump_rate", 0.35, 0.12),
-        ("sigma_b2", "jump_var", 0.70, 0.18),
+        ("diffusion", "diffusion", 0.07, 0.015),
+        ("jump_rate", "total_jump_rate", 0.35, 0.12),
+        ("jump_var", "jump_var", 0.70, 0.18),
     ):
         assert rel_err(est[name], getattr(p, key)).max() < tol, name
         assert abs(np.exp(np.log(est[name] / getattr(p, key)).mean()) - 1.0) < pooled_tol, name
-    assert np.abs(est["mu_b"]).max() < 0.012
+    assert np.abs(est["jump_mean"]).max() < 0.012
 
 
 def test_goal_classification_while_moving(tour_fit, sim):
@@ -187,18 +187,18 @@ def test_no_jumps_gives_lambda_exactly_zero():
     axis (lambda = sigma_b² = mu_b = 0 exactly; 8 seeds: all 72 blocks) and theta, sigma² are
     within 12 % / 11 % on 300 s, ~100 s per goal (8 seeds: max 8.8 % / 7.8 %)."""
     rng = np.random.default_rng(7)
-    law = LinearOperator(theta=LAW["theta"], sigma2=LAW["sigma2"], goals=GOALS)
+    law = LinearOperator({"theta": LAW["theta"], "diffusion": LAW["diffusion"]}, goals=GOALS)
     n = 6000
     seq = np.repeat(rng.integers(0, 3, n // 60 + 1), 60)[:n]
     x = np.empty((n + 1, 3))
     x[0] = 0.0
     for i in range(n):
         x[i + 1] = law.sample(x[i], GOALS[seq[i]], DT, rng=rng)[0]
-    m = NLLOperator().fit(Trajectory(np.arange(n + 1) * DT, x), GOALS)
-    for name in ("lam", "sigma_b2", "mu_b"):
+    m = NLLOperator().fit(Trajectory(np.arange(n + 1) * DT, x, goals=GOALS))
+    for name in ("jump_rate", "jump_var", "jump_mean"):
         assert np.all(m.params_[name] == 0.0), name
     assert rel_err(m.params_["theta"], LAW["theta"]).max() < 0.12
-    assert rel_err(m.params_["sigma2"], LAW["sigma2"]).max() < 0.11
+    assert rel_err(m.params_["diffusion"], LAW["diffusion"]).max() < 0.11
     assert np.all(np.isfinite(m.logpdf(x[1:], x[:-1], GOALS[seq], DT)))
 
 
@@ -209,7 +209,7 @@ def test_irregular_sampling(sim):
     assert np.ptp(s.trajectory.dt) > 0.04
     m = NLLOperator().fit(s.trajectory)
     assert rel_err(m.params_["theta"], s.truth.params.theta).max() < 0.08
-    assert rel_err(m.params_["sigma2"], s.truth.params.diffusion).max() < 0.13
+    assert rel_err(m.params_["diffusion"], s.truth.params.diffusion).max() < 0.13
 
 
 # ------------------------------------------------------------------ the MLE is an MLE
@@ -218,7 +218,7 @@ def test_likelihood_gradient_matches_finite_differences():
     mu_b / scale, log sigma_b²) that the M-step's L-BFGS-B uses: central differences agree to
     1e-6 relative; and the per-step log density is ``log_mixture`` (1e-10)."""
     from psychic.density import log_mixture
-    from psychic.nll import _step_scores
+    from psychic.nll_likelihood import step_scores
 
     rng = np.random.default_rng(3)
     m, d = 400, 3
@@ -239,7 +239,7 @@ def test_likelihood_gradient_matches_finite_differences():
             np.log([6e-4, 9e-4, 4e-4]),
         ]
     )
-    ll, g = _step_scores(y, h, dt, u, scale)
+    ll, g = step_scores(y, h, dt, u, scale)
     theta, s2, lam, mu_b, sb2 = u[0], np.exp(u[1]), np.exp(u[2]), u[3] * scale, np.exp(u[4])
     ref = log_mixture(y, theta * h, s2 * dt, lam * dt, mu_b, sb2)
     np.testing.assert_allclose(ll, ref, rtol=1e-10, atol=1e-10)
@@ -250,7 +250,7 @@ def test_likelihood_gradient_matches_finite_differences():
             up, um = u.copy(), u.copy()
             up[p, a] += eps
             um[p, a] -= eps
-            fd = (_step_scores(y, h, dt, up, scale)[0].sum() - _step_scores(y, h, dt, um, scale)[0].sum()) / (
+            fd = (step_scores(y, h, dt, up, scale)[0].sum() - step_scores(y, h, dt, um, scale)[0].sum()) / (
                 2 * eps
             )
             assert total[p, a] == pytest.approx(fd, rel=1e-6, abs=1e-6), (p, a)
@@ -265,17 +265,17 @@ def test_held_out_likelihood_beats_perturbed_parameters(law_fit):
     _, _, m = law_fit
     held, held_index = law_path(500, 300.0)
     fitted = mean_logpdf(m, held, held_index)
-    assert fitted > mean_logpdf(LinearOperator(**LAW, goals=GOALS), held, held_index) - 0.003
+    assert fitted > mean_logpdf(LinearOperator(LAW, goals=GOALS), held, held_index) - 0.003
     perturb = {
         "theta": lambda p: p["theta"] * 1.2,
-        "sigma2": lambda p: p["sigma2"] * 1.5,
-        "lam": lambda p: p["lam"] * 2.0,
-        "sigma_b2": lambda p: p["sigma_b2"] * 2.0,
-        "mu_b": lambda p: p["mu_b"] + np.sqrt(p["sigma_b2"]),
+        "diffusion": lambda p: p["diffusion"] * 1.5,
+        "jump_rate": lambda p: p["jump_rate"] * 2.0,
+        "jump_var": lambda p: p["jump_var"] * 2.0,
+        "jump_mean": lambda p: p["jump_mean"] + np.sqrt(p["jump_var"]),
     }
     for name, change in perturb.items():
         params = {**m.params_, name: change(m.params_)}
-        worse = mean_logpdf(LinearOperator(**params, goals=GOALS), held, held_index)
+        worse = mean_logpdf(LinearOperator(params, goals=GOALS), held, held_index)
         assert fitted - worse > 0.003, name
 
 
@@ -288,10 +288,10 @@ def test_protocol_terms_follow_the_nearest_goal(small_fit):
         g = np.broadcast_to(GOALS[k] + 1e-4, x.shape)
         np.testing.assert_allclose(m.drift(x, g), m.params_["theta"][k] * (g - x), rtol=1e-14, atol=0)
         for fn, name in (
-            (m.diffusion, "sigma2"),
-            (m.jump_rate, "lam"),
-            (m.jump_var, "sigma_b2"),
-            (m.jump_mean, "mu_b"),
+            (m.diffusion, "diffusion"),
+            (m.jump_rate, "jump_rate"),
+            (m.jump_var, "jump_var"),
+            (m.jump_mean, "jump_mean"),
         ):
             np.testing.assert_array_equal(fn(x, g), np.broadcast_to(m.params_[name][k], x.shape))
     r = m.rollout(x[0], GOALS[1], 20, DT)
@@ -340,7 +340,7 @@ def test_json_round_trip_is_exact(small_fit, tmp_path):
         (lambda text: "\x00\x01 not json", "not valid JSON"),
         (lambda text: text.replace('"schema_version": 1', '"schema_version": 99'), "schema_version 99"),
         (lambda text: text.replace('"kind": "nll"', '"kind": "linear"'), "'linear' model"),
-        (lambda text: text.replace('"sigma_b2"', '"sigma_b2_gone"'), "sigma_b2"),
+        (lambda text: text.replace('"jump_var"', '"sigma_b2_gone"'), "jump_var"),
         (lambda text: text.replace('"weights": [', '"weights": [2.0, '), "weights"),
         (lambda text: text.replace('"max_iter": 100', '"max_iter": -1'), "max_iter"),
     ],
@@ -359,7 +359,7 @@ def test_other_model_kinds_and_missing_files(small_fit, tmp_path):
     with pytest.raises(ModelFileError, match="expected one of linear"):
         LinearOperator.load(m.save(tmp_path / "nll.json"))
     with pytest.raises(ModelFileError, match="expected one of nll"):
-        NLLOperator.load(LinearOperator(**LAW, goals=GOALS).save(tmp_path / "linear.json"))
+        NLLOperator.load(LinearOperator(LAW, goals=GOALS).save(tmp_path / "linear.json"))
     with pytest.raises(ModelFileError, match="no such model file"):
         NLLOperator.load(tmp_path / "absent.json")
 
@@ -402,54 +402,58 @@ def _traj(n: int = 200, d: int = 3, goals=None) -> Trajectory:
     "make, match, kind",
     [
         (
-            lambda: NLLOperator().fit(np.zeros((50, 3)), GOALS),
+            lambda: NLLOperator().fit(np.zeros((50, 3))),
             "traj: expected a psychic.Trajectory",
             ValidationError,
         ),
-        (lambda: NLLOperator().fit(_traj()), "goals: NLLOperator needs the known goals", ValidationError),
+        (lambda: NLLOperator().fit(_traj()), "traj: NLLOperator needs the known goals", ValidationError),
         (
-            lambda: NLLOperator().fit(_traj(), GOALS[:, :2]),
+            lambda: NLLOperator().fit(_traj(goals=GOALS[:, :2])),
             r"goals: expected shape \(K, 3\)",
             ValidationError,
         ),
         (
-            lambda: NLLOperator().fit(_traj(), np.empty((0, 3))),
-            r"goals: expected shape \(K, 3\)",
+            lambda: NLLOperator().fit(_traj(goals=np.empty((0, 3)))),
+            "traj: NLLOperator needs the known goals",
             ValidationError,
         ),
         (
-            lambda: NLLOperator().fit(_traj(), GOALS[[0, 1, 0]]),
+            lambda: NLLOperator().fit(_traj(goals=GOALS[[0, 1, 0]])),
             "goals: rows 0 and 2 coincide",
             ValidationError,
         ),
         (
-            lambda: NLLOperator().fit(_traj(), [[np.nan, 0, 0]]),
+            lambda: NLLOperator().fit(_traj(goals=[[np.nan, 0, 0]])),
             "goals: contains 1 non-finite",
             ValidationError,
         ),
         (
-            lambda: NLLOperator().fit(_traj(), np.zeros((2, 2, 3))),
+            lambda: NLLOperator().fit(_traj(goals=np.zeros((2, 2, 3)))),
             "goals: expected a 1-D or 2-D",
             ValidationError,
         ),
         (
-            lambda: NLLOperator().fit(_traj(5), GOALS[:1]),
+            lambda: NLLOperator().fit(_traj(5, goals=GOALS[:1])),
             "traj: needs at least 10 samples",
             InsufficientDataError,
         ),
-        (lambda: NLLOperator().fit(_traj(12), GOALS), "cannot fit five parameters", InsufficientDataError),
         (
-            lambda: NLLOperator(max_iter=0).fit(_traj(), GOALS),
+            lambda: NLLOperator().fit(_traj(12, goals=GOALS)),
+            "cannot fit five parameters",
+            InsufficientDataError,
+        ),
+        (
+            lambda: NLLOperator(max_iter=0).fit(_traj(goals=GOALS)),
             "max_iter: expected an integer >= 1",
             ValidationError,
         ),
         (
-            lambda: NLLOperator(tol=-1.0).fit(_traj(), GOALS),
+            lambda: NLLOperator(tol=-1.0).fit(_traj(goals=GOALS)),
             "tol: expected a finite positive",
             ValidationError,
         ),
         (
-            lambda: NLLOperator(max_jump_prob=1.0).fit(_traj(), GOALS),
+            lambda: NLLOperator(max_jump_prob=1.0).fit(_traj(goals=GOALS)),
             r"max_jump_prob: .*\(0, 1\)",
             ValidationError,
         ),
@@ -473,13 +477,13 @@ def test_degenerate_records_stay_finite():
     """A constant record (zero increments) and a goal never visited: finite parameters, no NaN,
     no warnings (RuntimeWarnings are errors here), lambda = 0 where there are no jumps."""
     const = Trajectory(np.arange(40) * DT, np.tile([0.1, 0.2, 0.3], (40, 1)))
-    m = NLLOperator().fit(const, GOALS)
+    m = NLLOperator().fit(const.with_goals(GOALS))
     assert all(np.all(np.isfinite(v)) for v in m.params_.values())
-    assert np.all(m.params_["lam"] == 0.0) and np.all(m.params_["sigma2"] >= m.diffusion_floor)
+    assert np.all(m.params_["jump_rate"] == 0.0) and np.all(m.params_["diffusion"] >= m.diffusion_floor)
     assert np.isfinite(m.loglik_) and np.all(np.isfinite(m.posterior_))
     far = np.vstack([GOALS, [[5.0, 5.0, 5.0]]])  # never the target
     t = law_path(1, 30.0)[0]
-    m2 = NLLOperator().fit(t, far)
+    m2 = NLLOperator().fit(t.with_goals(far))
     assert m2.weights_[3] < 1e-6 and all(np.all(np.isfinite(v)) for v in m2.params_.values())
 
 
@@ -507,14 +511,14 @@ def test_any_finite_record_fits_or_raises(n, d, k, seed, kind):
         x = np.round(x, 3)
     goals = rng.uniform(-0.3, 0.3, (k, d))
     try:
-        m = NLLOperator().fit(Trajectory(t, x), goals)
+        m = NLLOperator().fit(Trajectory(t, x, goals=goals))
     except PsychicError:
         return
     for name, v in m.params_.items():
         assert np.all(np.isfinite(v)), name
-    assert np.all(m.params_["sigma2"] > 0) and np.all(m.params_["lam"] >= 0)
-    assert np.all(m.params_["sigma_b2"] >= 0) and np.all(
-        (m.params_["lam"] > 0) <= (m.params_["sigma_b2"] > 0)
+    assert np.all(m.params_["diffusion"] > 0) and np.all(m.params_["jump_rate"] >= 0)
+    assert np.all(m.params_["jump_var"] >= 0) and np.all(
+        (m.params_["jump_rate"] > 0) <= (m.params_["jump_var"] > 0)
     )
     assert np.isfinite(m.loglik_)
     np.testing.assert_allclose(m.posterior_.sum(axis=1), 1.0, atol=1e-12)
@@ -537,3 +541,25 @@ def test_long_record_fits_within_a_minute(sim):
     m = NLLOperator().fit(s.trajectory)
     assert time.perf_counter() - t0 < 60.0
     assert rel_err(m.params_["theta"], s.truth.params.theta).max() < 0.05
+
+
+def test_fit_on_a_goal_track_uses_the_given_assignments(law_fit):
+    """``fit(traj, goal_track)``: each step belongs to the known goal nearest its track row, no EM.
+
+    With the true goal of every step as the track, the per-goal parameters recover the law as
+    well as the EM does (same tolerances as the EM recovery test), the mixing weights are the
+    goals' shares of the steps, and the fit's assignments are the track's."""
+    traj, goal_index, em = law_fit
+    track = np.vstack([GOALS[goal_index], GOALS[goal_index[-1]]])
+    m = NLLOperator().fit(traj, track)
+    p = m.params_
+    assert rel_err(p["theta"], LAW["theta"]).max() < 0.06
+    assert rel_err(p["diffusion"], LAW["diffusion"]).max() < 0.07
+    assert rel_err(p["jump_rate"], LAW["jump_rate"]).max() < 0.35
+    assert np.abs(p["jump_mean"] - LAW["jump_mean"]).max() < 0.008
+    np.testing.assert_allclose(m.weights_, np.bincount(goal_index, minlength=3) / goal_index.size, atol=1e-12)
+    assert np.array_equal(m.goal_index_, goal_index)
+    # the EM, which does not see the track, lands close to the conditioned fit
+    assert np.abs(em.params_["theta"] - p["theta"]).max() < 0.05 * np.abs(p["theta"]).max()
+    with pytest.raises(ValidationError, match=r"goal_track: expected shape \(24001, 3\)"):
+        NLLOperator().fit(traj, track[:-1])
