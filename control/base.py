@@ -105,8 +105,9 @@ class Controller:
             prop = self._propose(inp)
         except Exception as exc:
             self._gate.count_error()
+            note = f"{type(exc).__name__}: {exc}"
             prop = Proposal(None, None, None, None, "error", False, False, 0.0, math.inf,
-                            no_assistance(f"{type(exc).__name__}: {exc}"))  # fmt: skip
+                            no_assistance("no proposal"), note=note)  # fmt: skip
         return self._gate.decide(prop, inp, time.perf_counter() - start)
 
     def reset(self) -> None:

@@ -190,7 +190,7 @@ class HindsightAssistance(_Policy):
         assist /= self.action_cost
         level = float(weights[inside].sum()) if inside.any() else 0.0
         top = int(np.argmax(np.where(inside, weights, -1.0)))
-        why = "" if inside.any() else "no goal in the workspace"
-        target = goals[top] if inside.any() else None
+        why = "" if level > 0 else "no believed goal in the workspace"
+        target = goals[top] if level > 0 else None
         arb = Arbitration(level, target, float(weights.max()), level, 1.0, 1.0, 1.0, why, NO_JUMP)
         return user + assist, arb

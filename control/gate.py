@@ -43,7 +43,8 @@ class Proposal(NamedTuple):
     source; None for a policy); ``plan`` (N+1, D) or None; ``rollout`` (N+1, D) the tracked
     hand; ``status`` the solver's status; ``acceptable`` whether that status may pass;
     ``inaccurate`` SOLVED_INACCURATE; ``solve_time`` (s); ``violation`` the largest constraint
-    violation of a solver's plan (0 for a policy); ``arbitration``; ``followed_model``.
+    violation of a solver's plan (0 for a policy); ``arbitration``; ``followed_model``; ``note``
+    what went wrong before a solution existed (an exception's message).
     """
 
     u: np.ndarray | None
@@ -57,6 +58,7 @@ class Proposal(NamedTuple):
     violation: float
     arbitration: Arbitration
     followed_model: bool = False
+    note: str = ""
 
 
 class Gate:
@@ -99,7 +101,7 @@ class Gate:
         if not inp.state_ok:
             return "invalid robot state"
         if not prop.acceptable:
-            return f"status {prop.status}"
+            return f"status {prop.status}" + (f" ({prop.note})" if prop.note else "")
         if prop.u is None or not sane(prop.u):
             return "command not finite or insane"
         for name, arr in (("plan", prop.plan), ("accelerations", prop.accels), ("rollout", prop.rollout)):
