@@ -80,10 +80,10 @@ __all__ = [
     "SUPPORT_TOL",
     "NormalEquations",
     "ind_inflection",
-    "lstsq",
+    "lstsq_solve",
     "polynomial_features",
     "polynomial_powers",
-    "ridge",
+    "ridge_solve",
     "ssr_normal",
 ]
 # ssr_normal_many (many targets at once, and a scalar path for small libraries): _ssr_batch.py
@@ -124,7 +124,7 @@ def polynomial_features(x: Any, u: Any, powers: Any) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- the solver
-def ridge(gram: np.ndarray, rhs: np.ndarray, alpha: float) -> np.ndarray:
+def ridge_solve(gram: np.ndarray, rhs: np.ndarray, alpha: float) -> np.ndarray:
     """scikit-learn's ridge_regression (solver "cholesky", "svd" fallback) from the normal equations."""
     a = gram + alpha * np.eye(gram.shape[0])
     try:
@@ -141,7 +141,7 @@ def ridge(gram: np.ndarray, rhs: np.ndarray, alpha: float) -> np.ndarray:
         return v @ (d * (v.T @ rhs))
 
 
-def lstsq(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+def lstsq_solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Minimum-norm least squares with lstsq's cut ``s > 1e-6 s_max`` (i.e. ``λ > 1e-12 λ_max``)."""
     lam, v = np.linalg.eigh(gram)
     top = lam[-1] if lam.size else 0.0
@@ -225,7 +225,7 @@ def ssr_normal(
         l0_penalty = 0.0
 
     def ridge(active: np.ndarray) -> np.ndarray:
-        return ridge(gram[np.ix_(active, active)], rhs[active], alpha)
+        return ridge_solve(gram[np.ix_(active, active)], rhs[active], alpha)
 
     def sub_rss(active: np.ndarray, w: np.ndarray) -> float:
         if factor is not None:
@@ -281,7 +281,7 @@ def ssr_normal(
             if factor is not None:
                 coef[idx] = np.linalg.lstsq(r_theta[:, idx], z, rcond=LSTSQ_COND)[0]
             else:
-                coef[idx] = lstsq(gram[np.ix_(idx, idx)], rhs[idx])
+                coef[idx] = lstsq_solve(gram[np.ix_(idx, idx)], rhs[idx])
     if normalize_columns:
         coef = coef / norms
     return coef

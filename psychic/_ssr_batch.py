@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ._ssr import LSTSQ_COND, SUPPORT_TOL, ind_inflection, lstsq, ridge, ssr_normal
+from ._ssr import LSTSQ_COND, SUPPORT_TOL, ind_inflection, lstsq_solve, ridge_solve, ssr_normal
 
 __all__ = ["ssr_normal_many"]
 
@@ -24,7 +24,7 @@ def _ridge_masked(gram: np.ndarray, rhs: np.ndarray, active: np.ndarray, alpha: 
 
     The inactive rows and columns are replaced by the identity (right-hand side 0), so the
     system is block diagonal and its active block is exactly the sub-problem. Batches whose
-    Cholesky fails fall back to :func:`ridge` one by one (scikit-learn's SVD path).
+    Cholesky fails fall back to :func:`ridge_solve` one by one (scikit-learn's SVD path).
     """
     m, p = rhs.shape
     mask = active[:, :, None] & active[:, None, :]
@@ -40,7 +40,7 @@ def _ridge_masked(gram: np.ndarray, rhs: np.ndarray, active: np.ndarray, alpha: 
         for i in range(m):
             idx = np.flatnonzero(active[i])
             if idx.size:
-                out[i, idx] = ridge(gram[i][np.ix_(idx, idx)], rhs[i, idx], alpha)
+                out[i, idx] = ridge_solve(gram[i][np.ix_(idx, idx)], rhs[i, idx], alpha)
         return out
 
 
@@ -140,7 +140,7 @@ def ssr_normal_many(
         best = e_i.size - 1 - ind_inflection(e_i[::-1])
         out[i] = h_i[best]
     if unbias:
-        # lstsq on each support at once: block diag(G_S, 0) has G_S's spectrum plus zeros,
+        # lstsq_solve on each support at once: block diag(G_S, 0) has G_S's spectrum plus zeros,
         # which the cut drops, so the batch solves exactly the sub-problems.
         support = np.abs(out) > SUPPORT_TOL
         mask = support[:, :, None] & support[:, None, :]
@@ -158,7 +158,7 @@ def ssr_normal_many(
         for i in np.flatnonzero(edgy):
             idx = np.flatnonzero(support[i])
             out[i] = 0.0
-            out[i, idx] = lstsq(gram[i][np.ix_(idx, idx)], rhs[i, idx])
+            out[i, idx] = lstsq_solve(gram[i][np.ix_(idx, idx)], rhs[i, idx])
     if normalize_columns:
         out = out / norms
     return out
@@ -235,7 +235,7 @@ def _ssr_small(
         w = _chol_solve(a, [r[i] for i in active])
         if w is None:  # scikit-learn's SVD fallback, exactly as ssr_normal
             idx = np.asarray(active)
-            return ridge(np.asarray(g)[np.ix_(idx, idx)], np.asarray(r)[idx], alpha).tolist()
+            return ridge_solve(np.asarray(g)[np.ix_(idx, idx)], np.asarray(r)[idx], alpha).tolist()
         return w
 
     def err(coef: list[float]) -> float:
@@ -284,7 +284,7 @@ def _ssr_small(
                 sol = w
             else:
                 idx = np.asarray(support)
-                sol = lstsq(np.asarray(g)[np.ix_(idx, idx)], np.asarray(r)[idx]).tolist()
+                sol = lstsq_solve(np.asarray(g)[np.ix_(idx, idx)], np.asarray(r)[idx]).tolist()
             for i, v in zip(support, sol, strict=True):
                 coef[i] = v
     return [c / n for c, n in zip(coef, norms, strict=True)]
