@@ -21,11 +21,13 @@ from .base import Controller
 from .baselines import DirectTeleop, HindsightAssistance, PolicyBlending
 from .command import FALLBACKS, Command
 from .config import MPCConfig
+from .export import export_operator, export_qp, qp_data_function
 from .gate import Gate, Proposal
 from .limits import clip_command, operator_command
 from .mpc import SharedControlMPC
 from .operator_dynamics import OperatorDynamics, operator_function
 from .qp import QPData, QPStructure, build_qp, objective, qp_data
+from .reference import ReferenceQP, ReferenceSolution
 
 __all__ = [
     "FALLBACKS",
@@ -43,13 +45,18 @@ __all__ = [
     "Proposal",
     "QPData",
     "QPStructure",
+    "ReferenceQP",
+    "ReferenceSolution",
     "SharedControlMPC",
     "arbitration",
     "build_qp",
     "clip_command",
     "confidence_ramp",
+    "export_operator",
+    "export_qp",
     "objective",
     "operator_command",
     "operator_function",
     "qp_data",
+    "qp_data_function",
 ]

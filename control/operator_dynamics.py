@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import casadi as ca
 import numpy as np
 
 from psychic.exceptions import ValidationError
@@ -57,8 +58,6 @@ def operator_function(model: Any) -> OperatorFunction:
     have the inputs x, g (and p) and the outputs drift, diffusion, jump_rate, jump_var of size D.
     A missing ``jump_mean`` output is zero-mean jumps.
     """
-    import casadi as ca
-
     d = _n_axes(model)
     to_casadi = getattr(model, "to_casadi", None)
     if not callable(to_casadi):
@@ -134,8 +133,6 @@ class OperatorDynamics:
     """
 
     def __init__(self, model: Any, n_steps: int, dt: float) -> None:
-        import casadi as ca
-
         op = operator_function(model)
         self.n_axes = d = _n_axes(model)
         self.n_steps = int(n_steps)
@@ -214,8 +211,6 @@ class OperatorDynamics:
 
 def _phi1(z: Any) -> Any:
     """(exp(z) - 1) / z, with its Taylor series near 0 (as the numpy rollout)."""
-    import casadi as ca
-
     small = ca.fabs(z) < 1e-6
     zs = ca.if_else(small, 1.0, z)
     return ca.if_else(small, 1.0 + z / 2.0 + z**2 / 6.0, ca.expm1(zs) / zs)

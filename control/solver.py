@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+import osqp
 
 from .config import MPCConfig
 from .qp import QPData, QPStructure
@@ -40,8 +41,6 @@ class OSQPSolver:
     """OSQP set up once on a :class:`~psychic.control.qp.QPStructure`; values updated per step."""
 
     def __init__(self, qp: QPStructure, config: MPCConfig) -> None:
-        import osqp
-
         self._osqp = osqp
         self.qp = qp
         self.accept_inaccurate = config.accept_inaccurate

@@ -51,7 +51,9 @@ def test_osqp_equals_ipopt_at_every_step_of_a_closed_loop(stream):
     sim, beliefs, model = stream
     traj = sim.trajectory
     # a slow robot in a box that cuts off the lowest goal: speed and workspace bounds bind
-    cfg = MPCConfig(max_speed=0.25, workspace=((-0.4, -0.4, 0.07), (0.4, 0.4, 0.4)))
+    # (a generous deadline: this test is about accuracy; saturated steps take up to ~1000 ADMM
+    # iterations, which a loaded machine may not fit in the default 10 ms)
+    cfg = MPCConfig(max_speed=0.25, workspace=((-0.4, -0.4, 0.07), (0.4, 0.4, 0.4)), deadline_s=1.0)
     mpc = SharedControlMPC(model, cfg)
     ref = ReferenceQP(mpc.qp)
     cost_err, plan_err, active, alphas, followed = [], [], 0, [], 0
