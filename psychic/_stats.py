@@ -24,7 +24,7 @@ from .exceptions import InsufficientDataError, ValidationError
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["geometric_summary", "to_markdown", "tukey_hsd", "two_way_anova"]
+__all__ = ["geometric_summary", "mean_summary", "to_markdown", "tukey_hsd", "two_way_anova"]
 
 
 def _columns(df: pd.DataFrame, name: str, cols: str | Sequence[str]) -> list[str]:
@@ -136,6 +136,38 @@ def geometric_summary(
         res["geomean"], res["ci_low"], res["ci_high"] = np.exp(mean), np.exp(mean - half), np.exp(mean + half)
     if not np.isfinite(res["ci_high"]).all():
         raise ValidationError(f"value ({value!r}): a CI bound overflows float64; rescale the values:\n{res}")
+    return res
+
+
+def mean_summary(
+    df: pd.DataFrame, value: str, by: str | Sequence[str], *, level: float = 0.95
+) -> pd.DataFrame:
+    """Arithmetic mean of ``value`` per group with a t confidence interval (for responses that
+    may be zero, where a geometric mean is undefined).
+
+    The interval is ``mean ± t_{(1+level)/2, n-1} · sd / sqrt(n)`` (``sd`` with ``ddof=1``).
+    Returns the columns of :func:`geometric_summary` with ``mean`` in place of ``geomean``.
+    """
+    import pandas as pd
+    from scipy import stats
+
+    cols = _columns(df, "by", by)
+    level = as_fraction("level", level, open_low=True, open_high=True)
+    y = _response(df, value, log=False)
+    if value in cols or {"n", "mean", "ci_low", "ci_high"} & set(cols):
+        raise ValidationError(f"by: {cols} must not contain {value!r} or an output column name")
+    if df[cols].isna().to_numpy().any():
+        raise ValidationError(f"by: column(s) {cols} contain missing values")
+    keys = [df[c].reset_index(drop=True) for c in cols] or [np.zeros(len(y))]
+    out = pd.Series(y).groupby(keys, sort=True, observed=True).agg(["size", "mean", "std"])
+    if (out["size"] < 2).any():
+        small = out.index[out["size"] < 2].tolist()
+        raise InsufficientDataError(f"by: every group needs at least 2 rows for a CI, got n=1 for {small}")
+    n, mean = out["size"].to_numpy(), out["mean"].to_numpy()
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * out["std"].to_numpy() / np.sqrt(n)
+    res = out.index.to_frame(index=False).set_axis(cols, axis=1) if cols else pd.DataFrame(index=range(1))
+    res["n"] = n.astype(int)
+    res["mean"], res["ci_low"], res["ci_high"] = mean, mean - half, mean + half
     return res
 
 

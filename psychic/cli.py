@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from importlib import import_module
 from pathlib import Path
 
 import numpy as np
@@ -239,68 +240,6 @@ def _cmd_reach(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from .jumps import JumpDetector
-    from .kramers_moyal import KramersMoyal
-    from .synthetic import simulate_operator
-
-    sim = simulate_operator("change-of-mind", rng=args.seed, duration=20.0)
-    traj, truth = sim.trajectory, sim.truth
-    det = JumpDetector(km=KramersMoyal()).fit(traj)
-    km = det.km_
-    print("psychic demo: simulated operator with a change of mind (20 s, 20 Hz, 3 axes)")
-    print(f"intended goals {list(truth.goal_sequence)} of {traj.goals.shape[0]} known\n")
-    print(km_report(traj, km, det))
-    tp = int((det.jumps_ & truth.jumps).sum())
-    fp = int((det.jumps_ & ~truth.jumps).sum())
-    fn = int((~det.jumps_ & truth.jumps).sum())
-    print(f"\nAgainst ground truth: {tp} jumps found, {fp} false alarms, {fn} missed (per axis-step)")
-    p = truth.params
-    print(
-        "True parameters: sigma^2 = "
-        + ", ".join(_fmt(v) for v in p.diffusion)
-        + " m^2/s; lambda = "
-        + ", ".join(_fmt(v) for v in p.total_jump_rate)
-        + " 1/s; sigma_b = "
-        + ", ".join(_fmt(v) for v in np.sqrt(p.jump_var))
-        + " m"
-    )
-    from .reachability import reachability
-    from .sindy import SindyOperator
-
-    model = SindyOperator().fit(traj, truth.goal)
-    print("\nSINDy operator model (goal input: the intended goal):")
-    for line in model.equations():
-        if line.startswith("drift"):
-            print("  " + line)
-    i = int(np.searchsorted(traj.t, 2.0))
-    x_s = traj.x[i]
-    grid = [np.linspace(traj.goals[:, k].min() - 0.15, traj.goals[:, k].max() + 0.15, 40) for k in range(3)]
-    reach = reachability(model, x_s, traj.goals, [0.5, 1.0, 2.0], grid, form="propagated")
-    print(f"Reachability from t = {traj.t[i]:.2f} s (90 % regions, propagated form, eq 14):")
-    for h in (0.5, 1.0, 2.0):
-        inside = [k for k, g in enumerate(traj.goals) if reach.contains(g, 0.9, horizon=h)]
-        print(f"  t + {h:g} s: known goals inside the region: {inside or 'none'}")
-    from .goal_metrics import BayesianGoalPosterior, goal_metrics
-    from .online import OnlineInference
-
-    print("\nOnline goal inference, one sample at a time, against the intended goal:")
-    print(f"  {'strategy':<22} {'accuracy':>8} {'latency (s)':>11} {'switches':>8}")
-    runs = {}
-    for mode in ("nn", "det"):
-        beliefs = OnlineInference(float(np.median(traj.dt)), traj.goals, mode).run(traj)
-        runs[f"{mode} (online SINDy)"] = np.array([b.goal_index for b in beliefs])
-    runs["Bayesian posterior"] = BayesianGoalPosterior().fit(traj).goal_index_
-    for name, idx in runs.items():
-        m = goal_metrics(traj.t, idx, truth.goal_index)
-        print(f"  {name:<22} {m.accuracy:8.3f} {m.mean_latency:11.2f} {m.n_switches:8d}")
-    print(
-        "\nThe assisted MuJoCo loop (MPC, Rerun recording) joins this command with the control "
-        "and simulation work; today the demo runs the inference core."
-    )
-    return 0
-
-
 def _cmd_goals(args: argparse.Namespace) -> int:
     from .goals import GoalTracker
     from .trajectory import load_trajectory
@@ -446,9 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_study)
 
-    p = sub.add_parser("demo", help="the main job on the default simulated operator")
-    p.add_argument("--seed", type=int, default=7)
-    p.set_defaults(func=_cmd_demo)
+    # demo, experiment and review run the MuJoCo loop: psychic.sim.cli registers them. It is looked
+    # up by name so that no module of the core imports psychic.sim; it loads no MuJoCo or Rerun.
+    import_module("psychic.sim.cli").register(sub)
     return parser
 
 

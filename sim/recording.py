@@ -33,7 +33,7 @@ from psychic.record import SUMMARY_ENTITY, Recording, default_blueprint
 
 from .episode import Episode
 
-__all__ = ["REACH_HORIZONS", "SERIES", "summary_markdown", "write_recording"]
+__all__ = ["REACH_HORIZONS", "SERIES", "episode_summary", "summary_markdown", "write_recording"]
 
 REACH_HORIZONS = (0.5, 1.0, 2.0)
 SERIES = ("series/belief", "series/alpha", "series/solve_time_ms", "series/km")

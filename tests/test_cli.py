@@ -65,7 +65,8 @@ def test_help_lists_commands(capsys):
         assert cmd in text
 
 
-def test_demo_runs(capsys):
+def test_demo_runs(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the demo writes its recordings to runs/
     assert main(["demo"]) == 0
     text = capsys.readouterr().out
-    assert "Against ground truth" in text and "Jump events" in text
+    assert "Recording: runs/" in text and "rerun runs/" in text
