@@ -1,6 +1,6 @@
 """Jump detection: ECOD-ranked, model-calibrated, per axis and synchronous; and the Q-ratio.
 
-How a step is flagged on an axis (DESIGN §3):
+How a step is flagged on an axis:
 
 1. The increment is detrended (leave-one-out local drift, :class:`KramersMoyal`) and
    standardised by its diffusion-only scale, so fast reaching motion is not mistaken for jumps.
@@ -45,7 +45,7 @@ from .exceptions import ValidationError
 from .kramers_moyal import KramersMoyal
 from .trajectory import Trajectory, check_trajectory
 
-__all__ = ["JumpDetector", "QRatio", "q_ratio"]
+__all__ = ["JumpDetector", "JumpMetrics", "QRatio", "jump_metrics", "q_ratio"]
 
 
 class QRatio(NamedTuple):
@@ -282,3 +282,79 @@ def _top(scores: np.ndarray, k: int) -> np.ndarray:
         return np.zeros(n, dtype=bool)
     cut = np.partition(scores, n - k)[n - k]
     return scores >= cut
+
+
+class JumpMetrics(NamedTuple):
+    """Jump detection scored against ground truth: ``precision = tp / (tp + fp)``,
+    ``recall = tp / (tp + fn)``, ``f1 = 2 tp / (2 tp + fp + fn)``; a ratio with nothing to count
+    (0 / 0) is 0. ``tp``, ``fp``, ``fn``: true, false and missed jumps (axis-steps)."""
+
+    precision: float
+    recall: float
+    f1: float
+    tp: int
+    fp: int
+    fn: int
+
+
+def jump_metrics(predicted: np.ndarray, truth: np.ndarray, *, tolerance_steps: int = 0) -> JumpMetrics:
+    """Precision, recall and F1 of detected jumps against the true ones.
+
+    Parameters
+    ----------
+    predicted, truth : bool array, (T-1,) or (T-1, D)
+        A jump flagged / true at each step (and axis), e.g. ``JumpDetector().jumps_`` and
+        ``simulate_operator(...).truth.jumps``. Columns (axes) are scored separately and the
+        counts pooled. To pool several records, concatenate their arrays.
+    tolerance_steps : int
+        A flag counts as found when a true jump on the same axis lies within this many steps of
+        it; flags and true jumps are paired one to one (the most pairs there can be). 0 scores
+        each cell on its own.
+
+    Returns
+    -------
+    JumpMetrics
+    """
+    pred, true = _as_flags("predicted", predicted), _as_flags("truth", truth)
+    if pred.shape != true.shape:
+        raise ValidationError(f"predicted, truth: shapes differ, {pred.shape} and {true.shape}")
+    k = as_int("tolerance_steps", tolerance_steps, minimum=0)
+    if k == 0:
+        tp = int(np.sum(pred & true))
+    else:
+        tp = sum(
+            _paired(np.flatnonzero(pred[:, j]), np.flatnonzero(true[:, j]), k) for j in range(pred.shape[1])
+        )
+    fp, fn = int(pred.sum()) - tp, int(true.sum()) - tp
+    return JumpMetrics(_ratio(tp, tp + fp), _ratio(tp, tp + fn), _ratio(2 * tp, 2 * tp + fp + fn), tp, fp, fn)
+
+
+def _as_flags(name: str, value: np.ndarray) -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.dtype != bool:
+        if arr.dtype.kind not in "iu" or not np.isin(arr, (0, 1)).all():
+            raise ValidationError(f"{name}: expected a boolean array of jump flags, got dtype {arr.dtype}")
+        arr = arr.astype(bool)
+    if arr.ndim not in (1, 2):
+        raise ValidationError(
+            f"{name}: expected a 1-D (steps) or 2-D (steps, axes) array, got shape {arr.shape}"
+        )
+    return arr.reshape(arr.shape[0], -1)
+
+
+def _paired(flags: np.ndarray, jumps: np.ndarray, k: int) -> int:
+    """Most one-to-one pairs of sorted flags and jumps within ``k`` steps: a greedy sweep in time
+    order is optimal because every pairing window has the same width."""
+    i = j = pairs = 0
+    while i < flags.size and j < jumps.size:
+        if flags[i] < jumps[j] - k:
+            i += 1  # too early for this and every later jump
+        elif flags[i] > jumps[j] + k:
+            j += 1  # this jump has no flag left near it
+        else:
+            pairs, i, j = pairs + 1, i + 1, j + 1
+    return pairs
+
+
+def _ratio(num: int, den: int) -> float:
+    return num / den if den else 0.0

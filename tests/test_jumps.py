@@ -4,18 +4,14 @@ import numpy as np
 import pytest
 
 from psychic import JumpDetector, NotFittedError, PsychicError, Trajectory, q_ratio
+from psychic.jumps import jump_metrics
 
 STEP_STD = 0.02 * np.sqrt(0.05)  # per-step diffusion standard deviation (sigma sqrt(dt))
 
 
 def pooled_prf(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
     """Precision, recall and F1 from counts pooled over every record and axis."""
-    tp = int(np.sum(pred & truth))
-    fp = int(np.sum(pred & ~truth))
-    fn = int(np.sum(~pred & truth))
-    p = tp / max(tp + fp, 1)
-    r = tp / max(tp + fn, 1)
-    return p, r, 2 * p * r / max(p + r, 1e-12)
+    return jump_metrics(pred, truth)[:3]
 
 
 def detect_pooled(sim, k, seeds, theta=2.5):
@@ -145,3 +141,62 @@ def test_bad_input_and_not_fitted():
         _ = JumpDetector().jump_times_
     with pytest.raises(PsychicError, match="lags: expected at least two distinct"):
         q_ratio(traj, lags=[1, 1])
+
+
+# --------------------------------------------------------------------------- jump_metrics
+def test_jump_metrics_counts_on_hand_built_flags():
+    truth = np.zeros((10, 2), bool)
+    truth[[1, 5, 8], 0] = True
+    truth[[3], 1] = True
+    pred = np.zeros((10, 2), bool)
+    pred[[1, 6], 0] = True  # a hit at 1, a near miss at 6 (truth at 5)
+    pred[[3, 9], 1] = True  # a hit at 3, a false alarm at 9
+    m = jump_metrics(pred, truth)
+    assert (m.tp, m.fp, m.fn) == (2, 2, 2)
+    assert (m.precision, m.recall, m.f1) == (0.5, 0.5, 0.5)
+    # One step of tolerance pairs 6 with 5; 9 stays a false alarm on axis 1 (axes are separate).
+    m1 = jump_metrics(pred, truth, tolerance_steps=1)
+    assert (m1.tp, m1.fp, m1.fn) == (3, 1, 1)
+    assert m1.precision == 0.75 and m1.recall == 0.75 and m1.f1 == 0.75
+    # Pairs are one to one: two flags around one jump count once.
+    one = jump_metrics(np.array([0, 1, 0, 1, 0], bool), np.array([0, 0, 1, 0, 0], bool), tolerance_steps=1)
+    assert (one.tp, one.fp, one.fn) == (1, 1, 0)
+    assert one.f1 == 2 / 3
+    # Greedy in time order is the largest pairing: flags 2, 4 with jumps 3, 5 at tolerance 1.
+    two = jump_metrics(np.isin(np.arange(8), [2, 4]), np.isin(np.arange(8), [3, 5]), tolerance_steps=1)
+    assert (two.tp, two.fp, two.fn) == (2, 0, 0)
+
+
+def test_jump_metrics_edge_cases_and_pooling():
+    none = np.zeros(6, bool)
+    assert jump_metrics(none, none) == (0.0, 0.0, 0.0, 0, 0, 0)  # 0 / 0 is 0, never NaN
+    m = jump_metrics(none, np.eye(6, dtype=bool)[2])
+    assert (m.precision, m.recall, m.f1, m.fn) == (0.0, 0.0, 0.0, 1)
+    # Integer 0/1 flags are accepted; pooling records is concatenation.
+    a_p, a_t = np.array([1, 0, 1]), np.array([1, 1, 0])
+    b_p, b_t = np.array([0, 1]), np.array([0, 1])
+    pooled = jump_metrics(np.concatenate([a_p, b_p]), np.concatenate([a_t, b_t]))
+    assert (pooled.tp, pooled.fp, pooled.fn) == (2, 1, 1)
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "match"),
+    [
+        (
+            (np.zeros(3, bool), np.zeros(4, bool)),
+            {},
+            r"predicted, truth: shapes differ, \(3, 1\) and \(4, 1\)",
+        ),
+        ((np.zeros(3), np.zeros(3, bool)), {}, "predicted: expected a boolean array"),
+        ((np.zeros(3, bool), np.full(3, 2)), {}, "truth: expected a boolean array"),
+        ((np.zeros((2, 2, 2), bool), np.zeros((2, 2, 2), bool)), {}, "predicted: expected a 1-D"),
+        (
+            (np.zeros(3, bool), np.zeros(3, bool)),
+            {"tolerance_steps": -1},
+            "tolerance_steps: expected an integer >= 0",
+        ),
+    ],
+)
+def test_jump_metrics_bad_input(args, kwargs, match):
+    with pytest.raises(PsychicError, match=match):
+        jump_metrics(*args, **kwargs)
