@@ -21,14 +21,17 @@ from .exceptions import (
 from .goal_dynamics import GoalDynamicsFit, fit_goal_dynamics
 from .goal_metrics import BayesianGoalFilter, BayesianGoalPosterior, GoalMetrics, goal_metrics
 from .goals import GOAL_MODES, GoalTracker
+from .hand import HandProcess, HandStep, Intent, StepNoise, draw_step_noise
 from .jump_law import jump_parameters
-from .jumps import JumpDetector, QRatio, q_ratio
+from .jumps import JumpDetector, JumpMetrics, QRatio, jump_metrics, q_ratio
 from .kramers_moyal import KMSummary, KramersMoyal
 from .linear import JumpDiffusionParams, LinearOperator
 from .loading import load_model
 from .nll import NLLOperator
 from .online import Belief, OnlineInference
 from .operator import OperatorModel, Rollout, Terms, Transition
+from .operator_params import OperatorParams
+from .parallel import map_records
 from .reach_set import ReachSet
 from .reachability import Coverage, coverage, reachability, reachability_naive
 from .settle import settledness
@@ -53,9 +56,13 @@ __all__ = [
     "GoalMetrics",
     "GoalTracker",
     "GroundTruth",
+    "HandProcess",
+    "HandStep",
     "InsufficientDataError",
+    "Intent",
     "JumpDetector",
     "JumpDiffusionParams",
+    "JumpMetrics",
     "KMSummary",
     "KramersMoyal",
     "LinearOperator",
@@ -64,6 +71,7 @@ __all__ = [
     "NotFittedError",
     "OnlineInference",
     "OperatorModel",
+    "OperatorParams",
     "PsychicError",
     "QRatio",
     "ReachSet",
@@ -73,6 +81,7 @@ __all__ = [
     "SimulationError",
     "SindyOperator",
     "SolverError",
+    "StepNoise",
     "StudyResult",
     "Terms",
     "Trajectory",
@@ -81,12 +90,15 @@ __all__ = [
     "__version__",
     "coverage",
     "default_goals",
+    "draw_step_noise",
     "fit_goal_dynamics",
     "goal_metrics",
+    "jump_metrics",
     "jump_parameters",
     "load_model",
     "load_trajectory",
     "make_cohort",
+    "map_records",
     "q_ratio",
     "reachability",
     "reachability_naive",
