@@ -21,7 +21,8 @@ __all__ = ["StreamingNLL"]
 class StreamingNLL:
     """Buffer the stream and refit the NLL baseline on it (module docstring).
 
-    ``model`` is the latest fit as a :class:`psychic.LinearOperator`, or None before the first.
+    ``model`` is the latest fit as a :class:`psychic.LinearOperator`, or None before the first;
+    ``estimator`` the :class:`psychic.NLLOperator` behind it; ``n_buffered`` the samples held.
     """
 
     def __init__(self, goals: np.ndarray, *, refit_every: int, max_iter: int, warm_start: bool) -> None:
@@ -31,6 +32,14 @@ class StreamingNLL:
         self._t: list[float] = []
         self._x: list[np.ndarray] = []
         self.model: LinearOperator | None = None
+
+    @property
+    def estimator(self) -> NLLOperator | None:
+        return None if self.model is None else self._nll
+
+    @property
+    def n_buffered(self) -> int:
+        return len(self._t)
 
     def update(self, t: float, x: np.ndarray) -> None:
         self._t.append(t)

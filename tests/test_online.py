@@ -1,7 +1,7 @@
 """psychic.online.OnlineInference: online equals offline, bounded state, detection and goal scores.
 
 Measured (pysindy 2.1.0, numpy 2.4.6, scipy 1.17.1), figures beside each assertion:
-- SINDy drift at checkpoints 30, 100, 300, T against pysindy's SSR (``_fit_sindy``) on the same
+- SINDy drift at checkpoints 30, 100, 300, T against pysindy's SSR (``fit_polynomial``) on the same
   prefix with the online goal track: max |ours - pysindy| / max(1, max |pysindy|) 1.2e-12
   (degree 1), 1.1e-11 (degree 2), 1.3e-12 (degree 3), 3.5e-10 with irregular sampling (degree 2,
   the sums-only unbias step: ε cond(X_S)², cond 2.6e3). Where the prefix's goal is constant the
@@ -24,8 +24,9 @@ import pytest
 from psychic import JumpDetector, NLLOperator, PsychicError, Trajectory
 from psychic._ssr import polynomial_features, polynomial_powers
 from psychic.goal_metrics import goal_metrics
-from psychic.goals import GoalTracker, SortedWindow
+from psychic.goals import GoalTracker
 from psychic.online import Belief, OnlineInference
+from psychic.settle import SortedWindow
 from psychic.trajectory import nearest_goal_index
 
 DT = 0.05
@@ -39,6 +40,11 @@ def _stream(traj, goals="known", mode="det", **kw) -> list[Belief]:
     return OnlineInference(DT, traj.goals if known else goals, mode, **kw).run(traj)
 
 
+def _drift(b: Belief) -> np.ndarray:
+    """The belief model's drift coefficients (D, p), in the library's order."""
+    return np.vstack([t.coef for t in b.model.drift_])
+
+
 def _prf(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
     tp = int(np.sum(pred & truth))
     p = tp / max(int(pred.sum()), 1)
@@ -50,18 +56,18 @@ def _prf(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
 def _compare_with_pysindy(traj, beliefs, degree) -> tuple[float, int, float]:
     """Worst scaled coefficient error, number of rounding ties, worst fitted-value error on ties."""
     pytest.importorskip("pysindy")
-    from psychic.sindy import _fit_sindy
+    from psychic.polynomial import fit_polynomial
 
     goal = np.array([b.goal for b in beliefs])  # the strategy's goal track: the control input
     powers = polynomial_powers(degree)
     worst, ties, tie_fit = 0.0, 0, 0.0
     for n in (*CHECKPOINTS, traj.n_samples):
-        drift = beliefs[n - 1].model["drift"]  # after sample n - 1: n - 1 steps seen
+        drift = _drift(beliefs[n - 1])  # after sample n - 1: n - 1 steps seen
         assert drift.shape == (traj.n_axes, powers.shape[0])
         for a in range(traj.n_axes):
             x, u = traj.x[: n - 1, a], goal[: n - 1, a]
             target = np.diff(traj.x[:n, a]) / np.diff(traj.t[:n])
-            ref = _fit_sindy(x, traj.t[: n - 1], target, u, degree, SSR, ("x", "g"))
+            ref = fit_polynomial(x, traj.t[: n - 1], target, u, degree, SSR, ("x", "g"))
             np.testing.assert_array_equal(ref.powers, powers)
             ours, coef = drift[a], ref.coef
             if np.array_equal(ours != 0, coef != 0):
@@ -122,14 +128,14 @@ def test_prediction_is_the_drift_step(sim):
         powers = polynomial_powers(degree)
         for b, x in zip(beliefs[::50], traj.x[::50], strict=True):
             theta = polynomial_features(x, b.goal, powers)
-            mu = np.einsum("ap,ap->a", theta, b.model["drift"])
+            mu = np.einsum("ap,ap->a", theta, _drift(b))
             np.testing.assert_allclose(b.prediction, x + 0.3 * mu, rtol=0, atol=1e-14)
             assert b.horizon == 0.3
         if degree == 1:
             # The paper's drift theta (g - x): no intercept, the x and g coefficients opposite.
             # Measured theta 1.42, 0.96, 1.82 /s (x) and 1.32, 0.98, 1.83 (g): the simulator's
             # 2.5/s slowed by its 0.2 s onset filter and hesitations.
-            c = beliefs[-1].model["drift"]
+            c = _drift(beliefs[-1])
             assert np.all(c[:, 0] == 0) and np.all((c[:, 1] < -0.5) & (c[:, 1] > -2.5)), c
             assert np.all(np.abs(c[:, 1] + c[:, 2]) <= 0.15 * np.abs(c[:, 1])), c
 
@@ -162,7 +168,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
     for i, (t, x) in enumerate(zip(traj.t, traj.x, strict=True)):
         pushes.append(0)
         oi.update(t, x)
-        for a, w in enumerate(oi._jw):
+        for a, w in enumerate(oi._jumps._windows):
             assert len(w.srt) == len(w.order) <= oi.jump_window
             note(f"jw{a}", len(w))
         settle = oi._settle
@@ -171,7 +177,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
         for k, store in enumerate(settle._calm_axes):
             note(f"settle_calm{k}", len(store))
         note("km", len(oi._km))
-        note("recent", len(oi._recent))
+        note("recent", len(oi._jumps._recent))
         if i in (2500, traj.n_samples - 1):
             snapshots[i] = _container_sizes(oi)
     assert all(worst[f"jw{a}"] == oi.jump_window for a in range(d))  # full, never more
@@ -179,7 +185,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
     # the calm-SNR histories fill up (400) and stop there
     assert worst["settle_calm"] == history and all(worst[f"settle_calm{k}"] == history for k in range(d))
     assert worst["recent"] == oi.detrend
-    assert oi._recent.maxlen == oi.detrend
+    assert oi._jumps._recent.maxlen == oi.detrend
     # Nothing else grows between samples 2500 and 5000 (lengths of every array and container).
     assert snapshots[2500] == snapshots[traj.n_samples - 1]
     assert max(pushes) <= 2 * d + 1  # one per axis (jumps), one combined and one per axis (calm)
@@ -192,9 +198,10 @@ def _container_sizes(oi) -> dict[str, int]:
             out[name] = v.size
         elif isinstance(v, list | tuple) or hasattr(v, "maxlen"):
             out[name] = len(v)
-    for name, v in vars(oi._settle).items():
-        if isinstance(v, np.ndarray) or hasattr(v, "maxlen"):
-            out[f"settle.{name}"] = len(v)
+    for part in ("_settle", "_jumps"):
+        for name, v in vars(getattr(oi, part)).items():
+            if isinstance(v, np.ndarray) or hasattr(v, "maxlen"):
+                out[f"{part}.{name}"] = len(v)
     return out
 
 
@@ -214,7 +221,7 @@ def test_online_jump_detection(sim):
         preds.append(np.array([b.jump for b in beliefs[1:]]))  # beliefs[1:] <-> steps
         offline.append(JumpDetector().fit(s.trajectory).jumps_)
         truths.append(s.truth.jumps)
-        rates.append(beliefs[-1].model["jump_rate"])
+        rates.append(beliefs[-1].model.jump_rate(s.trajectory.x[-1], s.trajectory.x[-1])[0])
         true_rates.append(s.truth.jumps.sum(axis=0) / (s.trajectory.t[-1] - s.trajectory.t[0]))
         # synchronous flags mean every axis jumps
         sync = np.array([b.synchronous for b in beliefs[1:]])
@@ -276,10 +283,8 @@ def test_online_disc_finds_a_hidden_goal(sim):
 
 # --------------------------------------------------------------------------- belief sanity
 def _assert_finite(value, where):
-    if isinstance(value, dict):
-        for k, v in value.items():
-            if k != "terms":
-                _assert_finite(v, f"{where}.{k}")
+    if hasattr(value, "parameter_vector"):
+        _assert_finite(value.parameter_vector(), where)
     else:
         assert np.all(np.isfinite(np.asarray(value, dtype=float))), where
 
@@ -293,24 +298,27 @@ def test_beliefs_are_finite_and_consistent(sim):
         assert len(beliefs) == traj.n_samples
         for i, b in enumerate(beliefs):
             assert b.t == traj.t[i] and b.n_samples == i + 1
-            for name in ("goal", "dynamic_goal", "prediction", "settled", "jump"):
+            for name in ("goal", "dynamic_goal", "prediction", "settled_axes", "velocity", "jump"):
                 assert getattr(b, name).shape == (d,), name
-            assert b.posterior.shape == (k,) and b.jump.dtype == bool
-            assert b.model["drift"].shape == (d, 6) and len(b.model["terms"]) == 6
-            _assert_finite([b.t, b.settled_score, b.horizon], "scalars")
-            for name in ("goal", "dynamic_goal", "prediction", "settled", "posterior", "model", "km"):
+            assert b.goal_weights.shape == (k,) and b.jump.dtype == bool
+            assert _drift(b).shape == (d, 6)
+            _assert_finite([b.t, b.settled, b.horizon], "scalars")
+            for name in ("goal", "dynamic_goal", "prediction", "settled_axes", "velocity", "goal_weights"):
                 _assert_finite(getattr(b, name), name)
-            assert abs(b.posterior.sum() - 1.0) <= 1e-12 and np.all(b.posterior >= 0)
-            assert 0.0 <= b.settled_score <= 1.0 and np.all((b.settled >= 0) & (b.settled <= 1))
+            _assert_finite(b.model, "model")
+            _assert_finite(list(b.km), "km")
+            assert abs(b.goal_weights.sum() - 1.0) <= 1e-12 and np.all(b.goal_weights >= 0)
+            assert 0.0 <= b.settled <= 1.0 and np.all((b.settled_axes >= 0) & (b.settled_axes <= 1))
             if mode == "disc":
                 near = np.linalg.norm(traj.goals - b.goal, axis=1)
                 assert b.goal_index == (int(near.argmin()) if near.min() <= 0.05 else -1)
             else:
                 np.testing.assert_array_equal(b.goal, traj.goals[b.goal_index])
-            for v in (b.model["diffusion"], b.model["jump_rate"], b.model["jump_var"]):
+            noise = b.model.terms(b.goal, b.goal)
+            for v in (noise.diffusion, noise.jump_rate, noise.jump_var):
                 assert np.all(v >= 0)
-        terms = ("x^0 g^0", "x^1 g^0", "x^0 g^1", "x^2 g^0", "x^1 g^1", "x^0 g^2")  # pysindy's order
-        assert beliefs[-1].model["terms"] == terms
+        terms = ["1", "x", "g_x", "x^2", "x g_x", "g_x^2"]  # pysindy's order, the axis's names
+        assert beliefs[-1].model.drift_[0].term_names() == terms
 
 
 def test_first_belief(sim):
@@ -322,7 +330,7 @@ def test_first_belief(sim):
         assert not b.jump.any() and not b.synchronous
         np.testing.assert_array_equal(b.dynamic_goal, x0)  # eq 13 starts at g_0 = X_0
         np.testing.assert_array_equal(b.prediction, x0)  # no drift fitted yet
-        assert not b.model["drift"].any() and not any(v.any() for v in b.km.values())
+        assert not _drift(b).any() and not any(np.any(v) for v in b.km)
         near = int(nearest_goal_index(x0[None], traj.goals)[0])
         if mode == "disc":
             np.testing.assert_array_equal(b.goal, x0)
@@ -330,14 +338,16 @@ def test_first_belief(sim):
             assert b.goal_index == near
         dist = np.linalg.norm(traj.goals - x0, axis=1)
         w = np.exp(-(dist - dist.min()) / 0.1)
-        np.testing.assert_allclose(b.posterior, w / w.sum(), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(b.goal_weights, w / w.sum(), rtol=0, atol=1e-15)
 
 
 def _beliefs_equal(a: Belief, b: Belief) -> bool:
     for name in Belief.__dataclass_fields__:
         u, v = getattr(a, name), getattr(b, name)
-        if isinstance(u, dict):
-            if u.keys() != v.keys() or not all(np.array_equal(u[k], v[k]) for k in u):
+        if hasattr(u, "parameter_vector"):
+            if u.casadi_structure() != v.casadi_structure() or not np.array_equal(
+                u.parameter_vector(), v.parameter_vector()
+            ):
                 return False
         elif not np.array_equal(u, v):
             return False
@@ -371,16 +381,15 @@ def test_nll_online_gives_finite_predictions(sim):
     traj = s.trajectory
     oi = OnlineInference(DT, traj.goals, "det", model="nll")
     beliefs = oi.run(traj)
-    first = next(i for i, b in enumerate(beliefs) if "theta" in b.model)
+    first = next(i for i, b in enumerate(beliefs) if np.any(b.model.table_["theta"] != 0))
     assert first == 20
     k, d = traj.goals.shape
     for b in beliefs:
         assert np.all(np.isfinite(b.prediction))
-        if "theta" in b.model:
-            assert b.model["theta"].shape == (k, d) and np.all(b.model["sigma2"] > 0)
+        assert b.model.table_["theta"].shape == (k, d) and np.all(b.model.table_["diffusion"] > 0)
     last = beliefs[-1]
     np.testing.assert_allclose(
-        last.prediction, oi._nll.predict(traj.x[-1][None], last.goal[None], DT)[0], rtol=0, atol=0
+        last.prediction, oi._nll.model.predict(traj.x[-1][None], last.goal[None], DT)[0], rtol=0, atol=0
     )
     np.testing.assert_array_equal(np.array([b.prediction for b in beliefs[:first]]), traj.x[:first])
 
@@ -391,11 +400,11 @@ def test_nll_online_cold_refits_equal_an_offline_fit(sim):
     traj = sim("two-goal", 0, duration=8.0).trajectory
     oi = OnlineInference(DT, traj.goals, "det", model="nll", nll_warm_start=False)
     last = oi.run(traj)[-1]
-    n = len(oi._buf_t)
+    n = oi._nll.n_buffered
     assert n == traj.n_samples  # 161 samples: the last refit saw them all
     ref = NLLOperator(max_iter=oi.nll_max_iter).fit(Trajectory(traj.t[:n], traj.x[:n], goals=traj.goals))
     for name, value in ref.params_.items():
-        np.testing.assert_array_equal(last.model[name], value)
+        np.testing.assert_array_equal(last.model.table_[name], value)
     np.testing.assert_array_equal(last.prediction, ref.predict(traj.x[-1][None], last.goal[None], DT)[0])
 
 
@@ -410,9 +419,9 @@ def test_nll_online_likelihood_is_close_to_a_cold_fit(sim):
         traj = sim("two-goal", seed, duration=15.0).trajectory
         oi = OnlineInference(DT, traj.goals, "det", model="nll")
         oi.run(traj)
-        n = len(oi._buf_t)
+        n = oi._nll.n_buffered
         cold = NLLOperator().fit(Trajectory(traj.t[:n], traj.x[:n], goals=traj.goals))
-        gaps.append(oi._nll.loglik_ - cold.loglik_)
+        gaps.append(oi._nll.estimator.loglik_ - cold.loglik_)
     assert min(gaps) >= -25.0, gaps
     assert np.mean(gaps) >= -12.0, gaps
 
@@ -428,8 +437,8 @@ def test_nll_warm_refits_take_fewer_iterations(sim):
         oi = OnlineInference(DT, traj.goals, "det", model="nll")
         for i, (t, x) in enumerate(zip(traj.t, traj.x, strict=True)):
             oi.update(t, x)
-            if i % oi.nll_refit_every == 0 and oi._nll_fitted and len(oi._buf_t) == i + 1:
-                warm.append(oi._nll.n_iter_)
+            if i % oi.nll_refit_every == 0 and oi._nll.estimator is not None and oi._nll.n_buffered == i + 1:
+                warm.append(oi._nll.estimator.n_iter_)
                 prefix = Trajectory(traj.t[: i + 1], traj.x[: i + 1], goals=traj.goals)
                 cold.append(NLLOperator().fit(prefix).n_iter_)
     assert len(warm) == 6 * 29
