@@ -24,7 +24,7 @@ from psychic.control.solver import SolveResult
 import psychic
 
 DT = 0.05
-CFG = MPCConfig()
+CFG = MPCConfig(deadline_s=0.5)  # a generous deadline: only the deadline test times out
 GOALS = psychic.default_goals(3)
 
 

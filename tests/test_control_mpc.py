@@ -107,7 +107,7 @@ def test_alpha_zero_tracks_the_rollout_with_less_lag_than_direct_teleop(stream):
     _, _, model = stream
     sim, beliefs = _reach()
     traj = sim.trajectory
-    cfg = MPCConfig(alpha_max=0.0)
+    cfg = MPCConfig(alpha_max=0.0, deadline_s=1.0)  # deadline: no timing fallbacks on a loaded machine
     mpc_pos, mpc_cmds = closed_loop(SharedControlMPC(model, cfg), traj, beliefs)
     tele_pos, _ = closed_loop(DirectTeleop(cfg), traj, beliefs)
     assert all(c.alpha == 0 and c.goal is None and c.fallback is None for c in mpc_cmds)
@@ -139,7 +139,7 @@ def _settled_belief(goal: np.ndarray, t: float, model) -> psychic.Belief:
 
 def test_alpha_max_with_a_settled_belief_drives_to_the_goal_within_the_bounds(stream):
     _, _, model = stream
-    cfg = MPCConfig()
+    cfg = MPCConfig(deadline_s=1.0)
     mpc = SharedControlMPC(model, cfg)
     goal = np.array([0.3, 0.25, 0.05])
     hand = goal + np.array([0.03, -0.02, 0.02])  # the operator rests a few cm off the goal
