@@ -61,13 +61,13 @@ def test_to_casadi_matches_python_and_its_jacobian_finite_differences(method):
     s = simulate_operator("tour", rng=3, duration=120.0, onset_s=0.0, hesitation_rate=0.0)
     m = SindyOperator(jump_method=method, moment_degree=1).fit(s.trajectory, s.truth.goal)
     f = m.to_casadi()
-    assert f.name() == "operator" and f.n_in() == 2 and f.n_out() == 4
-    assert all(f.size1_out(i) == 3 for i in range(4)) and f.size1_in(0) == 3 and f.size1_in(1) == 3
+    assert f.name() == "operator" and f.n_in() == 2 and f.n_out() == 5
+    assert all(f.size1_out(i) == 3 for i in range(5)) and f.size1_in(0) == 3 and f.size1_in(1) == 3
     rng = np.random.default_rng(0)
     xs, gs = rng.uniform(-0.4, 0.4, (100, 3)), rng.uniform(-0.4, 0.4, (100, 3))
     fmap = f.map(100)
     outs = fmap(xs.T, gs.T)
-    py = (m.drift(xs, gs), m.diffusion(xs, gs), m.jump_rate(xs, gs), m.jump_var(xs, gs))
+    py = (m.drift(xs, gs), m.diffusion(xs, gs), m.jump_rate(xs, gs), m.jump_var(xs, gs), m.jump_mean(xs, gs))
     for got, want in zip(outs, py, strict=True):
         np.testing.assert_allclose(np.array(got).T, want, rtol=1e-10, atol=1e-14)
     # Jacobian of the drift wrt x (and g) against central differences of the Python model.
@@ -177,7 +177,7 @@ def test_default_library_fits_stable_drifts_on_short_pick_and_place():
 def test_diverging_model_raises_instead_of_nan():
     """A repelling drift overflows the propagated moments: a SolverError, never NaN."""
     from psychic import SolverError
-    from psychic.sindy import PolynomialTerms
+    from psychic.polynomial import PolynomialTerms
 
     s = simulate_operator("two-goal", rng=0, duration=20.0)
     m = SindyOperator().fit(s.trajectory, s.truth.goal)
@@ -194,7 +194,7 @@ def test_bad_input_and_not_fitted(fitted):
         SindyOperator().drift(np.zeros((1, 3)), np.zeros((1, 3)))
     with pytest.raises(NotFittedError):
         SindyOperator().to_casadi()
-    with pytest.raises(PsychicError, match=r"goal: expected shape \(2401, 3\)"):
+    with pytest.raises(PsychicError, match=r"goal_track: expected shape \(2401, 3\)"):
         SindyOperator().fit(s.trajectory, s.truth.goal[:-1])
     with pytest.raises(PsychicError, match="jump_method"):
         SindyOperator(jump_method="em").fit(s.trajectory, s.truth.goal)
