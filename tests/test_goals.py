@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from psychic import PsychicError, Trajectory, simulate_operator
-from psychic.goals import GoalTracker, settledness
+from psychic.goals import GoalTracker
+from psychic.settle import settledness
 
 
 def test_disc_discovers_an_unlisted_settled_goal():
