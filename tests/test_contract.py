@@ -26,7 +26,7 @@ from psychic import (
     load_model,
 )
 from psychic._base import Streaming
-from psychic.goals import SettledScore
+from psychic.settle import SettledScore
 
 pytest.importorskip("casadi")
 
