@@ -76,22 +76,17 @@ def zscore_mad(d: np.ndarray, threshold: float = 3.25) -> np.ndarray:
 
 @dataclass
 class Counts:
-    """Pooled confusion counts."""
+    """The flags and true jumps of a configuration, scored pooled (psychic.jump_metrics)."""
 
-    tp: int = 0
-    fp: int = 0
-    fn: int = 0
+    pred: list[np.ndarray] = field(default_factory=list)
+    truth: list[np.ndarray] = field(default_factory=list)
 
     def add(self, pred: np.ndarray, truth: np.ndarray) -> None:
-        self.tp += int(np.sum(pred & truth))
-        self.fp += int(np.sum(pred & ~truth))
-        self.fn += int(np.sum(~pred & truth))
+        self.pred.append(pred)
+        self.truth.append(truth)
 
     def prf(self) -> tuple[float, float, float]:
-        p = self.tp / (self.tp + self.fp) if self.tp + self.fp else float("nan")
-        r = self.tp / (self.tp + self.fn) if self.tp + self.fn else float("nan")
-        f = 2 * self.tp / (2 * self.tp + self.fp + self.fn) if self.tp + self.fp + self.fn else float("nan")
-        return p, r, f
+        return psychic.jump_metrics(np.concatenate(self.pred), np.concatenate(self.truth))[:3]
 
 
 @dataclass

@@ -41,14 +41,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
             f"{p.total_jump_rate[k]:7.2g}{np.sqrt(g.jump_var[k]):13.3g}{np.sqrt(p.jump_var[k]):7.2g}"
         )
     # Jump sizes are N(0, sigma_b^2): many are smaller than a step's noise and cannot be seen.
-    # Score against the jumps larger than five per-step diffusion standard deviations.
+    # Score against the jumps larger than five per-step diffusion standard deviations; a flag on
+    # a smaller true jump is neither a hit nor a false alarm.
     step_std = np.sqrt(p.diffusion * np.median(traj.dt))
     visible = truth.jumps & (np.abs(truth.jump_displacement) > 5 * step_std)
-    tp = int(np.sum(det.jumps_ & truth.jumps))
-    fp = int(np.sum(det.jumps_ & ~truth.jumps))
-    fn = int(np.sum(~det.jumps_ & visible))
-    precision, recall = tp / max(tp + fp, 1), (int(visible.sum()) - fn) / max(int(visible.sum()), 1)
-    f1 = 2 * precision * recall / max(precision + recall, 1e-12)
+    small = truth.jumps & ~visible
+    m = psychic.jump_metrics(det.jumps_ & ~small, visible)
+    precision, recall, f1 = m.precision, m.recall, m.f1
     print(
         f"jumps: precision {precision:.2f}, recall {recall:.2f} of the {int(visible.sum())} larger than "
         f"5 step stds (of {int(truth.jumps.sum())} in all), F1 {f1:.2f}"
