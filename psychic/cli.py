@@ -74,49 +74,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fmt(v: float) -> str:
-    return f"{v:.4g}"
-
-
-def km_report(traj, km, det) -> str:
-    g = km.global_
-    lines = [
-        f"{traj.name or 'trajectory'}: {traj.n_samples} samples over {traj.duration:.2f} s "
-        f"(median dt {np.median(traj.dt) * 1e3:.1f} ms), {traj.n_axes} axes",
-        "",
-        "Whole-record jump-drift-diffusion estimate (finite-dt corrected, eq 4-9):",
-        f"  {'axis':<6}{'sigma^2 [m^2/s]':>17}{'lambda [1/s]':>14}{'sigma_b [m]':>13}"
-        f"{'M1 [m/s]':>11}{'M2 [m^2/s]':>13}{'Q slope':>9}  verdict",
-    ]
-    for k, ax in enumerate(traj.axes):
-        lines.append(
-            f"  {ax:<6}{_fmt(g.diffusion[k]):>17}{_fmt(g.jump_rate[k]):>14}"
-            f"{_fmt(float(np.sqrt(g.jump_var[k]))):>13}{_fmt(g.m1[k]):>11}{_fmt(g.m2[k]):>13}"
-            f"{det.q_ratio_.slope[k]:>9.2f}  {det.verdict_[k]}"
-        )
-    any_jump = np.any(det.jumps_, axis=1)
-    idx = np.flatnonzero(any_jump)
-    lines += ["", f"Jump events: {idx.size} steps ({int(det.synchronous_.sum())} synchronous on all axes)"]
-    for i in idx[:40]:
-        axes = ",".join(a for a, j in zip(traj.axes, det.jumps_[i], strict=True) if j)
-        size = np.linalg.norm(km.residuals_[i][det.jumps_[i]])
-        tag = " sync" if det.synchronous_[i] else ""
-        lines.append(f"  t={km.t_[i]:8.3f} s  axes {axes:<7} |d|={size * 100:.1f} cm{tag}")
-    if idx.size > 40:
-        lines.append(f"  ... {idx.size - 40} more")
-    overall = "jumpy" if det.verdict_.count("jumpy") * 2 > len(det.verdict_) else "diffusive"
-    lines += ["", f"Verdict (Q-ratio over lags 1-5): {overall} operator"]
-    return "\n".join(lines)
-
-
 def _cmd_km(args: argparse.Namespace) -> int:
     from .jumps import JumpDetector
+    from .km_report import km_report
     from .kramers_moyal import KramersMoyal
     from .trajectory import load_trajectory
 
     traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
     # The detector fits its KramersMoyal (km_) on the record: report that one, fit once.
-    det = JumpDetector(km=KramersMoyal(window=args.window, mode=args.mode, jump_method=args.method)).fit(traj)
+    km = KramersMoyal(window=args.window_s, mode=args.mode, jump_method=args.jump_method)
+    det = JumpDetector(km=km).fit(traj)
     km = det.km_
     if args.json:
         g = km.global_
@@ -161,7 +128,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from .trajectory import load_trajectory
 
     traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
-    if args.method == "sindy":
+    if args.model == "sindy":
         from .sindy import SindyOperator
 
         goal, source = _goal_track(traj, args)
@@ -334,15 +301,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("km", help="Kramers-Moyal coefficients, jump events and a jumpy/diffusive verdict")
     p.add_argument("path", help="trajectory file (.csv with header t,x,y,z; .parquet; .npz)")
     p.add_argument("--goals", default=None, help="known goals as JSON or a JSON file (else the sidecar)")
-    p.add_argument("--window", type=float, default=4.0, help="time-local window (s)")
-    p.add_argument("--mode", choices=("centred", "causal"), default="centred")
-    p.add_argument("--method", choices=("mixture", "moments"), default="mixture")
+    p.add_argument("--window-s", type=float, default=4.0, help="time-local window (s)")
+    p.add_argument("--mode", choices=("centred", "causal"), default="centred", help="window placement")
+    p.add_argument(
+        "--jump-method", choices=("mixture", "moments"), default="mixture", help="eq 8-9 estimator"
+    )
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.set_defaults(func=_cmd_km)
 
     p = sub.add_parser("fit", help="fit an operator model (SINDy or the NLL baseline) and save it as JSON")
     p.add_argument("path", help="trajectory file (.csv with header t,x,y,z; .parquet; .npz)")
-    p.add_argument("--method", choices=("sindy", "nll"), default="sindy")
+    p.add_argument("--model", choices=("sindy", "nll"), default="sindy", help="operator model kind")
     p.add_argument("--out", required=True, help="output model file (.json)")
     p.add_argument("--goals", default=None, help="known goals as JSON or a JSON file (else the sidecar)")
     p.add_argument(

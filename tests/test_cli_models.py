@@ -37,7 +37,7 @@ def fitted(tmp_path_factory):
     assert code == 0
     code, ns.out["sindy"] = _run(["fit", ns.traj, "--truth", ns.truth, "--out", ns.sindy])
     assert code == 0
-    code, ns.out["nll"] = _run(["fit", ns.traj, "--method", "nll", "--out", ns.nll])
+    code, ns.out["nll"] = _run(["fit", ns.traj, "--model", "nll", "--out", ns.nll])
     assert code == 0
     return ns
 
@@ -138,7 +138,7 @@ def test_reach_reports_growing_regions_and_writes_a_png(fitted, tmp_path, capsys
 def test_fit_nll_without_goals_is_an_error(fitted, tmp_path, capsys):
     bare = tmp_path / "bare.csv"  # the CSV without its .goals.json sidecar
     bare.write_text(fitted.traj.read_text())
-    assert main(["fit", str(bare), "--method", "nll", "--out", str(tmp_path / "n.json")]) == 2
+    assert main(["fit", str(bare), "--model", "nll", "--out", str(tmp_path / "n.json")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("psychic fit: error: goals:")
     assert "needs known goals" in err and "--goals" in err
