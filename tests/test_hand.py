@@ -5,9 +5,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from psychic import PsychicError, ValidationError, default_goals, simulate_operator
-from psychic.hand import HandProcess, draw_step_noise
-from psychic.operator_params import OperatorParams
+from psychic import (
+    HandProcess,
+    OperatorParams,
+    PsychicError,
+    ValidationError,
+    default_goals,
+    draw_step_noise,
+    simulate_operator,
+)
 
 
 def closed_loop_run(scenario, seed, *, duration=None, dt=0.05, jitter=0.0, **params):
