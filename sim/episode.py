@@ -209,7 +209,7 @@ def run_episode(
     rec = _Buffers(scene, int(np.ceil(max_duration / scene.control_dt)) + 1, cfg.horizon)
     belief = None
     # The operator's own command, for the disagreement: what direct teleoperation would apply.
-    shadow = make_controller("direct", cfg)
+    shadow = None if name == "direct" else make_controller("direct", cfg)
     t_end, done_at = max_duration, None
     model_next = 0.0
     k = 0
@@ -226,8 +226,8 @@ def run_episode(
         cmd = None if ctrl is None else ctrl.step(state, op.sample, belief, t, hand_t=op.sample_t)
         u = np.zeros(3) if cmd is None else cmd.u
         c2 = time.perf_counter()
-        ref = shadow.step(state, op.sample, None, t, hand_t=op.sample_t)
-        u_op = ref.u if ref.hand_valid else np.full(3, np.nan)
+        ref = cmd if name == "direct" else shadow.step(state, op.sample, None, t, hand_t=op.sample_t)
+        u_op = ref.u if ref is not None and ref.hand_valid else np.full(3, np.nan)
         rec.store(k, t, p, v, u, u_op, op, belief, cmd, physics, task)
         if belief is not None and t >= model_next - 1e-9:
             rec.models[k] = belief.model

@@ -99,6 +99,7 @@ class Physics:
         if self._has_object:
             self.data.eq_active[self._weld] = 0
         self.grasped = False
+        self.faulted = False
         self.n_periods = 0
         mj.mj_forward(self.model, self.data)
 
@@ -198,6 +199,8 @@ class Physics:
 
     def step_raw(self, n_steps: int) -> None:
         """``n_steps`` physics steps on the current controls, then the checks (see :meth:`advance`)."""
+        if self.faulted:
+            raise SimulationError("the physics failed at an earlier step; reset() before stepping again")
         messages: list[str] = []
         t0 = self.time
         with _captured_warnings(messages):
@@ -205,23 +208,33 @@ class Physics:
         self.check(t0, messages)
 
     def check(self, t0: float, messages: list[str] | None = None) -> None:
-        """Raise :class:`SimulationError` on a MuJoCo warning or a bad state (no reset)."""
+        """Raise :class:`SimulationError` on a MuJoCo warning or a bad state (no reset).
+
+        MuJoCo reports the first occurrence of each warning through the warning handler, so the
+        captured ``messages`` signal one at no cost; the counters (slow to read from Python) are
+        read for the error message, or when a state check fails. After an error the physics
+        refuses to step until :meth:`reset`.
+        """
         d = self.data
+        qpos, qvel = d.qpos, d.qvel
+        finite = bool(np.isfinite(qpos).all() and np.isfinite(qvel).all())
+        runaway = finite and (np.abs(qvel).max() > _MAX_SPEED or np.abs(qpos).max() > _MAX_POSITION)
+        if not (messages or not finite or runaway):
+            return
+        self.faulted = True
+        where = f"between t = {t0:.3f} s and {self.time:.3f} s (control period {self.n_periods})"
         raised = [
             f"{self._warn_names[i]} x{d.warning[i].number} (info {d.warning[i].lastinfo})"
             for i in range(self._n_warn)
             if d.warning[i].number > 0
         ]
-        where = f"between t = {t0:.3f} s and {self.time:.3f} s (control period {self.n_periods})"
-        if raised:
+        if raised or messages:
             text = "; ".join(m.strip() for m in (messages or [])) or "no message"
-            raise SimulationError(f"MuJoCo warning {where}: {', '.join(raised)}: {text}")
-        qpos, qvel = d.qpos, d.qvel
-        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+            raise SimulationError(f"MuJoCo warning {where}: {', '.join(raised) or 'warning'}: {text}")
+        if not finite:
             raise SimulationError(f"non-finite state {where}: qpos {qpos.tolist()}, qvel {qvel.tolist()}")
-        if np.max(np.abs(qvel)) > _MAX_SPEED or np.max(np.abs(qpos)) > _MAX_POSITION:
-            i = int(np.argmax(np.abs(qvel)))
-            raise SimulationError(
-                f"unstable state {where}: |qvel| up to {abs(qvel[i]):.3g} (limit {_MAX_SPEED} m/s), "
-                f"|qpos| up to {np.max(np.abs(qpos)):.3g} (limit {_MAX_POSITION} m)"
-            )
+        i = int(np.argmax(np.abs(qvel)))
+        raise SimulationError(
+            f"unstable state {where}: |qvel| up to {abs(qvel[i]):.3g} (limit {_MAX_SPEED} m/s), "
+            f"|qpos| up to {np.max(np.abs(qpos)):.3g} (limit {_MAX_POSITION} m)"
+        )

@@ -9,8 +9,8 @@ Entities (all positions in metres in the robot's frame, timelines ``step`` and `
 - ``world/plan`` and ``world/rollout`` (the MPC's plan and the operator rollout it tracked, one
   strip per step), ``world/belief/goal`` and ``world/belief/dynamic_goal``;
 - ``world/reach/<h>s``: the 90 % credible region of the reachability set (eq 14, propagated
-  form, coarse grid) ``h`` seconds ahead from the hand, as points, at the steps where the
-  record kept the belief's model;
+  form, coarse grid) ``h`` seconds ahead from the hand, as points, at a few steps (spread over
+  the steps where the record kept the belief's model);
 - ``series/belief/weights`` (one line per known goal), ``series/belief/settled``,
   ``series/alpha``, ``series/solve_time_ms``, ``series/km/<field>`` (x, y, z) for the KM terms;
 - ``events``: true jumps, detected jumps, the change of mind, grasp / release / success,
@@ -64,11 +64,19 @@ def episode_summary(episode: Episode) -> dict[str, Any]:
     }
 
 
-def _reach_sets(episode: Episode) -> tuple[list[int], dict[float, list[np.ndarray]]]:
+def _reach_sets(episode: Episode, n_sets: int) -> tuple[list[int], dict[float, list[np.ndarray]]]:
+    """Credible regions at ``n_sets`` steps spread evenly over the steps with a kept model."""
     scene, rec = episode.scene, episode.record
     goals = scene.known_goals
     steps, sets = [], {h: [] for h in REACH_HORIZONS}
-    for k, model in sorted(rec.models.items()):
+    kept = sorted(rec.models)
+    chosen = (
+        [kept[i] for i in np.unique(np.linspace(0, len(kept) - 1, n_sets).round().astype(int))]
+        if kept
+        else []
+    )
+    for k in chosen:
+        model = rec.models[k]
         x_s = rec.sample[k]
         if not np.all(np.isfinite(x_s)):
             continue
@@ -103,8 +111,11 @@ def _events(episode: Episode) -> tuple[list[int], list[str], list[str]]:
     return [e[0] for e in out], [e[1] for e in out], [e[2] for e in out]
 
 
-def write_recording(episode: Episode, path: str | Path, *, reach: bool = True) -> Path:
+def write_recording(episode: Episode, path: str | Path, *, reach: bool = True, reach_sets: int = 4) -> Path:
     """Write ``episode`` to ``path`` (``.rrd``) in bulk and check the file (module docstring).
+
+    ``reach_sets`` reachability sets (each ~50 ms to compute) are drawn at steps spread over the
+    episode; ``reach=False`` leaves them out.
 
     Raises :class:`psychic.exceptions.RecordingError` when the file was not written.
     """
@@ -151,7 +162,7 @@ def write_recording(episode: Episode, path: str | Path, *, reach: bool = True) -
         out.series("series/alpha", t, steps, rec.alpha, names=["alpha"])
         out.series("series/solve_time_ms", t, steps, rec.solve_time * 1e3, names=["solve time (ms)"])
         if reach and rec.models:
-            r_steps, sets = _reach_sets(episode)
+            r_steps, sets = _reach_sets(episode, reach_sets)
             if r_steps:
                 for h, pts in sets.items():
                     out.point_sets(f"world/reach/{h:g}s", t[r_steps], r_steps, pts, radius=0.006)

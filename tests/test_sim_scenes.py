@@ -173,6 +173,10 @@ def test_mujoco_warning_is_raised_not_reset(capfd):
         physics.step_raw(5)
     assert "Nan, Inf or huge value in CTRL" in str(info.value)  # MuJoCo's own text, captured
     assert physics.time > 0  # not reset to the initial state
+    with pytest.raises(SimulationError, match="reset"):  # and it does not step on silently
+        physics.advance(np.zeros(3))
+    physics.reset()
+    physics.advance(np.zeros(3))
     assert "WARNING" not in capfd.readouterr().out
 
 
