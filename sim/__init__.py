@@ -13,6 +13,7 @@ if __name__ != "psychic.sim":  # pragma: no cover - exercised by a subprocess te
 
 from .controllers import CONTROLLER_NAMES, make_controller, scene_config
 from .episode import INFERENCE_MODES, Episode, EpisodeRecord, run_episode
+from .experiment import ExperimentResult, run_experiment
 from .metrics import METRIC_NAMES, EpisodeMetrics
 from .operator import OPERATOR_KINDS, OperatorStep, SimulatedOperator, draw_operator_params
 from .physics import MAX_ACCELERATION, Physics, RobotState
@@ -30,6 +31,7 @@ __all__ = [
     "Episode",
     "EpisodeMetrics",
     "EpisodeRecord",
+    "ExperimentResult",
     "OperatorStep",
     "Physics",
     "PickPlaceTask",
@@ -43,6 +45,7 @@ __all__ = [
     "make_scene",
     "make_task",
     "run_episode",
+    "run_experiment",
     "scene_config",
     "write_recording",
 ]

@@ -10,9 +10,11 @@ How commands become motion: the controllers command an acceleration ``u`` (m/s²
 period. The physics holds the force ``F = m (u - gravity)`` over the period (zero-order hold),
 with ``m`` the end-effector's mass plus the carried object's while one is grasped. With no
 damping, no contact on the end-effector and the gravity term cancelled, the slide joints then
-are the double integrator the MPC models; the residual tracking error (the semi-implicit
-integrator's ``a h T / 2`` per period and the soft grasp constraint while carrying) is measured
-in the tests.
+are the double integrator the MPC models. Measured against the exact double integrator per
+50 ms period (tests/test_sim_scenes.py, random commands up to 4 m/s²): in free space the
+position is off by at most 0.16 mm (the semi-implicit integrator's ``a h T / 2``) and the
+velocity by 4e-16 m/s; carrying the box, after the period that lifts it off its pedestal
+(0.5 mm, 9 mm/s), by at most 0.2 mm and 1 mm/s (the soft grasp weld).
 
 Scenes (``SCENE_NAMES``):
 
