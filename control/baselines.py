@@ -188,7 +188,7 @@ class HindsightAssistance(_Policy):
             if ok:
                 assist -= bg * self.gradient(x_next, g)
         assist /= self.action_cost
-        level = float(weights[inside].sum()) if inside.any() else 0.0
+        level = min(float(weights[inside].sum()), 1.0) if inside.any() else 0.0  # sum rounds above 1
         top = int(np.argmax(np.where(inside, weights, -1.0)))
         why = "" if level > 0 else "no believed goal in the workspace"
         target = goals[top] if level > 0 else None

@@ -80,6 +80,9 @@ class MPCConfig:
     deadline_s : float
         OSQP ``time_limit`` (s) per solve; an overrun is a fallback. Must be positive: OSQP reads
         0 as "no limit".
+    polish : bool
+        OSQP's solution polishing (an extra factorisation on the guessed active set: exact
+        solutions for ~0.1 ms more per step).
     accept_inaccurate : bool
         Accept OSQP's SOLVED_INACCURATE when the solution passes the gate's checks (counted).
     stale_after_s : float
@@ -116,6 +119,7 @@ class MPCConfig:
     eps_rel: float = 1e-5
     max_iter: int = 4000
     deadline_s: float = 0.01
+    polish: bool = False
     accept_inaccurate: bool = True
     stale_after_s: float = 0.25
     bound_tol: float = 1e-3
@@ -142,6 +146,8 @@ class MPCConfig:
         if self.disc_settled >= 1.0:
             raise ValidationError(f"{name('disc_settled')}: expected a number in [0, 1), got 1")
         as_choice(name("confidence"), self.confidence, CONFIDENCE_RULES)
+        if not isinstance(self.polish, bool):
+            raise ValidationError(f"{name('polish')}: expected a bool, got {self.polish!r}")
         if not isinstance(self.accept_inaccurate, bool):
             raise ValidationError(
                 f"{name('accept_inaccurate')}: expected a bool, got {self.accept_inaccurate!r}"

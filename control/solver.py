@@ -10,6 +10,8 @@ OSQP facts this adapter handles so nothing else has to:
   checks finiteness and ``l <= u`` itself and refuses the data (returns False) instead.
 - ``time_limit`` is the deadline; OSQP reads 0 as "no limit", so the config requires > 0.
 - An ``osqp.OSQP`` object cannot be pickled: build one per process.
+- OSQP's default adapts rho at an interval set from the measured setup time, so the iterates
+  depend on the machine's load; a fixed interval (25) keeps solves reproducible.
 """
 
 from __future__ import annotations
@@ -48,7 +50,8 @@ class OSQPSolver:
         self._solver.setup(
             qp.P, np.zeros(qp.P.shape[0]), qp.A, qp.l, qp.u,
             eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
-            time_limit=config.deadline_s, polishing=True, warm_starting=True, verbose=False,
+            time_limit=config.deadline_s, polishing=config.polish, warm_starting=True, verbose=False,
+            adaptive_rho_interval=25,
         )  # fmt: skip
         self._Px = qp.P.data.copy()
         self._solved = {osqp.SolverStatus.OSQP_SOLVED}
