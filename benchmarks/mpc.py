@@ -89,7 +89,7 @@ def opti_ipopt(cfg: MPCConfig, probs, plans):
         opti.subject_to(opti.bounded(lo, p[:, k], hi))
     opti.minimize(cost)
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "tol": 1e-8})
-    times, diffs = [], []
+    times, diffs, failed = [], [], 0
     for (pp, vv, ap, tgt, w, al, g), plan in zip(probs, plans, strict=True):
         opti.set_value(p0, pp)
         opti.set_value(v0, vv)
@@ -99,11 +99,16 @@ def opti_ipopt(cfg: MPCConfig, probs, plans):
         opti.set_value(alpha, al if g is not None else 0.0)
         opti.set_value(goal, g if g is not None else np.zeros(d))
         t0 = time.perf_counter()
-        sol = opti.solve()
+        try:
+            sol = opti.solve()
+        except RuntimeError:  # a failed step is timed and counted
+            times.append(time.perf_counter() - t0)
+            failed += 1
+            continue
         times.append(time.perf_counter() - t0)
         opti.set_initial(sol.value_variables())
         diffs.append(np.max(np.abs(np.asarray(sol.value(p)).T - plan)))
-    return np.array(times), max(diffs)
+    return np.array(times), max(diffs), failed
 
 
 def conic_osqp(mpc, probs, plans):
@@ -122,7 +127,7 @@ def conic_osqp(mpc, probs, plans):
                      "verbose": False}, "warm_start_primal": True, "error_on_fail": False}  # fmt: skip
     solver = ca.conic("mpc", "osqp", {"h": sparsity(full), "a": sparsity(qp.A)}, opts)
     a_dm = ca.DM(sparsity(qp.A), qp.A.tocsc().data)
-    times, diffs, x0 = [], [], np.zeros(qp.P.shape[0])
+    times, diffs, x0, failed = [], [], np.zeros(qp.P.shape[0]), 0
     for args, plan in zip(probs, plans, strict=True):
         data = qp_data(qp, *args)
         P = sp.csc_matrix((data.Px, qp.P.indices, qp.P.indptr), shape=qp.P.shape)
@@ -131,9 +136,12 @@ def conic_osqp(mpc, probs, plans):
         h_dm = ca.DM(sparsity(H), H.data)
         sol = solver(h=h_dm, g=data.q, a=a_dm, lba=data.l, uba=data.u, x0=x0)
         times.append(time.perf_counter() - t0)
+        if not solver.stats()["success"]:
+            failed += 1
+            continue
         x0 = np.asarray(sol["x"]).ravel()
         diffs.append(np.max(np.abs(split_solution(qp, x0, args[0])[0] - plan)))
-    return np.array(times), max(diffs)
+    return np.array(times), max(diffs), failed
 
 
 def do_mpc_peer(cfg: MPCConfig, probs, plans):
@@ -192,7 +200,7 @@ def do_mpc_peer(cfg: MPCConfig, probs, plans):
 
     mpc.set_tvp_fun(tvp_fun)
     mpc.setup()
-    times, diffs = [], []
+    times, diffs, failed = [], [], 0
     for k, ((pp, vv, ap, tgt, w, al, g), plan) in enumerate(zip(probs, plans, strict=True)):
         current.update(target=tgt, weights=w, alpha=al if g is not None else 0.0,
                        goal=g if g is not None else np.zeros(d))  # fmt: skip
@@ -203,10 +211,13 @@ def do_mpc_peer(cfg: MPCConfig, probs, plans):
         t0 = time.perf_counter()
         u0 = mpc.make_step(x0)
         times.append(time.perf_counter() - t0)
+        if not mpc.solver_stats["success"]:
+            failed += 1
+            continue
         a0 = np.asarray(u0).ravel()
         want = (plan[1] - pp - dt * vv) / (0.5 * dt**2)
         diffs.append(np.max(np.abs(a0 - want)) * 0.5 * dt**2)  # as a first-step position difference
-    return np.array(times), max(diffs)
+    return np.array(times), max(diffs), failed
 
 
 def _fmt(t: np.ndarray) -> str:
@@ -240,11 +251,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if res is None:
             print(f"{name:28s}  not installed")
             continue
-        t, diff = res
+        t, diff, failed = res
         t = t[warm:]
         r50, r99 = np.median(t) / np.median(ours), np.percentile(t, 99) / np.percentile(ours, 99)
         print(f"{name:28s}  {_fmt(t)}   ratio to ours: median {r50:6.1f}x, p99 {r99:6.1f}x   "
-              f"(plan max |diff| {diff:.2e} m)")  # fmt: skip
+              f"(plan max |diff| {diff:.2e} m; {failed} steps not solved)")  # fmt: skip
     print("targets: >= 20x faster than Opti + IPOPT at the median; overhead <= OSQP's time; median <= 1 ms, "
           "p99 <= 2 ms")  # fmt: skip
     return 0
