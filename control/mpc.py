@@ -22,6 +22,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from psychic.exceptions import ValidationError
+
 from .arbitration import NO_JUMP, arbitration
 from .base import Controller, no_assistance
 from .config import MPCConfig
@@ -67,13 +69,9 @@ class SharedControlMPC(Controller):
         if config is None:
             config = MPCConfig(n_axes=d) if isinstance(d, (int, np.integer)) else MPCConfig()
         if not isinstance(config, MPCConfig):
-            from psychic.exceptions import ValidationError
-
             raise ValidationError(f"config: expected an MPCConfig, got {type(config).__name__}")
         self.dynamics = OperatorDynamics(model, config.horizon, config.dt)
         if self.dynamics.n_axes != config.n_axes:
-            from psychic.exceptions import ValidationError
-
             raise ValidationError(
                 f"config: n_axes={config.n_axes} but the model has {self.dynamics.n_axes} axes; "
                 f"use MPCConfig(n_axes={self.dynamics.n_axes}, ...)"
