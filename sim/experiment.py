@@ -273,7 +273,7 @@ def run_experiment(
     """Run every controller on ``n_episodes`` seeded episodes of every scenario (module docstring)."""
     import pandas as pd
 
-    from psychic.parallel import map_records
+    from psychic import map_records
 
     controllers = tuple(controllers)
     scenarios = tuple(scenarios)

@@ -35,10 +35,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from psychic import HandProcess, OperatorParams
 from psychic._validation import RNGLike, as_choice, as_fraction, as_positive, check_rng
 from psychic.exceptions import ValidationError
-from psychic.hand import HandProcess
-from psychic.operator_params import OperatorParams
 
 from .scenes import Scene
 
