@@ -325,11 +325,17 @@ class _Buffers:
             a["grasped"][k] = physics.grasped
 
     def finish(self, n: int) -> EpisodeRecord:
-        arrays = {key: (None if val is None else val[:n].copy()) for key, val in self.a.items()}
+        arrays = {key: (None if val is None else _frozen(val[:n])) for key, val in self.a.items()}
         return EpisodeRecord(
             **arrays,
-            km={f: v[:n].copy() for f, v in self.km.items()},
+            km={f: _frozen(v[:n]) for f, v in self.km.items()},
             events=list(self.events),
-            stage_time=self.stage[:n].copy(),
+            stage_time=_frozen(self.stage[:n]),
             models=dict(self.models),
         )
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.setflags(write=False)
+    return a
