@@ -47,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     x, g = traj.x[10], truth.goal[10]
     err = max(
         float(np.max(np.abs(np.array(a).ravel() - b[0])))
-        for a, b in zip(f(x, g), sindy._terms(x[None], g[None])[:4], strict=True)
+        for a, b in zip(f(x, g), sindy.terms(x, g), strict=True)
     )
     print(
         f"\nCasADi export: {f.name()}({', '.join(f.name_in())}) -> {', '.join(f.name_out())}; "

@@ -27,7 +27,6 @@ model's :meth:`~psychic.NLLOperator.predict` for NLL.
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -38,10 +37,9 @@ from ._validation import as_array, as_choice, as_int, as_positive
 from .belief import Belief
 from .exceptions import ValidationError
 from .goals import DEFAULT_XI, GOAL_MODES, check_xi, goal_label, goal_step, goal_weights
-from .jump_law import jump_parameters
-from .kramers_moyal import KMSummary
 from .linear import LinearOperator
 from .online_jumps import StreamingJumpTest
+from .online_km import StreamingKM
 from .online_nll import StreamingNLL
 from .operator import OperatorModel
 from .settle import SettledScore
@@ -209,9 +207,7 @@ class OnlineInference:
             detrend=self.detrend,
         )
         self._settle = SettledScore(d, self.window)
-        self._km: deque[tuple[float, np.ndarray, float]] = deque()
-        self._km_sum = np.zeros((4, d))
-        self._km_t = 0.0
+        self._km = StreamingKM(d, self.km_window)
         self._calm_e2 = np.zeros(d)
         self._jump_e2 = np.zeros(d)
         self._g = x.copy()
@@ -260,7 +256,10 @@ class OnlineInference:
         d = x - x_prev
         theta = self._theta  # (D, p) library rows at (x_prev, g_prev), from the last belief
         e, jump, sync = self._jumps.update(d, dt)
-        self._update_km(t, d, e, dt, jump)
+        self._km.update(t, d, dt)
+        if self.model == "nll":  # with SINDy the noise terms come from the fit's residual sums
+            self._calm_e2 += np.where(~jump, e**2, 0.0)
+            self._jump_e2 += np.where(jump, e**2, 0.0)
         s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
         leap = float(np.linalg.norm(self._jump_sizes[jump])) if jump.any() else 0.0
         self._g = goal_step(self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt)
@@ -305,20 +304,6 @@ class OnlineInference:
                 self._coef[a] = ssr_normal(ne.gram, ne.rhs, ne.yy, ne.n, factor=ne.factor, **self.ssr)
             return
         self._coef[ok] = ssr_normal_many(self._gram[ok], self._rhs[ok], self._yy[ok], self._n, **self.ssr)
-
-    # ------------------------------------------------------------------ parts
-    def _update_km(self, t: float, d: np.ndarray, e: np.ndarray, dt: float, jump: np.ndarray) -> None:
-        powers = np.stack([d, d**2, d**4, d**6])
-        self._km.append((t, powers, dt))
-        self._km_sum += powers
-        self._km_t += dt
-        while len(self._km) > 3 and self._km[0][0] <= t - self.km_window + 1e-9:
-            _, old, old_dt = self._km.popleft()
-            self._km_sum -= old
-            self._km_t -= old_dt
-        if self.model == "nll":  # with SINDy the noise terms come from the fit's residual sums
-            self._calm_e2 += np.where(~jump, e**2, 0.0)
-            self._jump_e2 += np.where(jump, e**2, 0.0)
 
     def _noise_terms(self) -> tuple[np.ndarray, np.ndarray]:
         """sigma² and sigma_b² (D,) of the stream so far.
@@ -385,19 +370,11 @@ class OnlineInference:
             settled_axes=np.asarray(s_axes, dtype=float).copy(),
             velocity=self._velocity.copy(),
             dynamic_goal=self._g.copy(),
-            km=self._km_moments(dim),
+            km=self._km.summary(),
             model=model,
             prediction=prediction,
             horizon=h,
         )
-
-    def _km_moments(self, dim: int) -> KMSummary:
-        if not self.n_samples_:
-            zero = np.zeros(dim)
-            return KMSummary(*(zero,) * 7)
-        m1, m2, m4, m6 = self._km_sum / max(self._km_t, 1e-300)
-        jv, lam, s2 = jump_parameters(m2, m4, m6)
-        return KMSummary(m1=m1, m2=m2, m4=m4, m6=m6, jump_var=jv, jump_rate=lam, diffusion=s2)
 
     def run(self, traj: Any) -> list[Belief]:
         """Stream a whole :class:`psychic.Trajectory` (from a fresh state); the beliefs per sample."""

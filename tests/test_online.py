@@ -176,7 +176,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
         note("settle_calm", len(settle._calm))
         for k, store in enumerate(settle._calm_axes):
             note(f"settle_calm{k}", len(store))
-        note("km", len(oi._km))
+        note("km", len(oi._km._steps))
         note("recent", len(oi._jumps._recent))
         if i in (2500, traj.n_samples - 1):
             snapshots[i] = _container_sizes(oi)
@@ -198,7 +198,7 @@ def _container_sizes(oi) -> dict[str, int]:
             out[name] = v.size
         elif isinstance(v, list | tuple) or hasattr(v, "maxlen"):
             out[name] = len(v)
-    for part in ("_settle", "_jumps"):
+    for part in ("_settle", "_jumps", "_km"):
         for name, v in vars(getattr(oi, part)).items():
             if isinstance(v, np.ndarray) or hasattr(v, "maxlen"):
                 out[f"{part}.{name}"] = len(v)

@@ -1,0 +1,43 @@
+"""Causal windowed Kramers–Moyal moments for :class:`psychic.OnlineInference` (``Belief.km``)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from .jump_law import jump_parameters
+from .kramers_moyal import KMSummary
+
+__all__ = ["StreamingKM"]
+
+
+class StreamingKM:
+    """Causal windowed raw moments ``M1, M2, M4, M6`` of the increments over the last ``window``
+    seconds (at least three steps) and their eq 8–9 parameters, at a constant cost per step:
+    the streaming form of :class:`KramersMoyal`'s raw moments (``mode="causal"``)."""
+
+    def __init__(self, n_axes: int, window: float) -> None:
+        self.n_axes, self.window = n_axes, window
+        self._steps: deque[tuple[float, np.ndarray, float]] = deque()
+        self._sum = np.zeros((4, n_axes))
+        self._time = 0.0
+
+    def update(self, t: float, d: np.ndarray, dt: float) -> None:
+        """Add the step ending at ``t`` (s) with increment ``d`` (D,) (m) over ``dt`` seconds."""
+        powers = np.stack([d, d**2, d**4, d**6])
+        self._steps.append((t, powers, dt))
+        self._sum += powers
+        self._time += dt
+        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window + 1e-9:
+            _, old, old_dt = self._steps.popleft()
+            self._sum -= old
+            self._time -= old_dt
+
+    def summary(self) -> KMSummary:
+        """The window's moments and eq 8–9 parameters (zeros before the first step)."""
+        if not self._steps:
+            return KMSummary(*(np.zeros(self.n_axes),) * 7)
+        m1, m2, m4, m6 = self._sum / max(self._time, 1e-300)
+        jv, lam, s2 = jump_parameters(m2, m4, m6)
+        return KMSummary(m1=m1, m2=m2, m4=m4, m6=m6, jump_var=jv, jump_rate=lam, diffusion=s2)
