@@ -136,6 +136,9 @@ def test_experiment_tables_against_direct_computation(tmp_path):
                                    np.exp([v.mean(), lo, hi]), rtol=1e-12)  # fmt: skip
         d = data[data.controller == c].disagreement.to_numpy()
         np.testing.assert_allclose(row.disagreement, d.mean(), rtol=1e-12)
+        if d.std() > 0:  # the arithmetic mean's t interval
+            lo, hi = stats.t.interval(0.95, len(d) - 1, loc=d.mean(), scale=d.std(ddof=1) / np.sqrt(len(d)))
+            np.testing.assert_allclose([row.disagreement_lo, row.disagreement_hi], [lo, hi], rtol=1e-12)
     paired = res.paired()
     r = paired[(paired.metric == "path_length")].iloc[0]
     a = data[data.controller == "hindsight"].sort_values("episode").path_length.to_numpy()
