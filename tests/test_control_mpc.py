@@ -75,7 +75,7 @@ def test_osqp_equals_ipopt_at_every_step_of_a_closed_loop(stream):
 
     closed_loop(mpc, traj, beliefs, check)
     n = len(cost_err)
-    print(f"OSQP vs IPOPT over {n} steps: cost {max(cost_err):.2e} rel, plan {max(plan_err):.2e} m, active {active}")
+    print(f"OSQP vs IPOPT, {n} steps: cost {max(cost_err):.1e}, plan {max(plan_err):.1e} m, active {active}")
     assert n >= 200
     assert max(cost_err) < 1e-4
     assert max(plan_err) < 1e-3  # 1 mm
