@@ -114,8 +114,8 @@ def pipeline_times(traj, samples: range) -> np.ndarray:
         t0 = time.perf_counter()
         prefix = Trajectory(traj.t[: n + 1], traj.x[: n + 1], goals=traj.goals)
         det = JumpDetector().fit(prefix)
-        size = det.jump_size_
-        track = GoalTracker("det", jumps=det.jumps_, jump_size=size).fit(prefix).goal_
+        size = det.jump_std_
+        track = GoalTracker("det", jumps=det.jumps_, jump_std=size).fit(prefix).goal_
         SindyOperator().fit(prefix, track)
         out[j] = time.perf_counter() - t0
     return out

@@ -82,7 +82,7 @@ def _cmd_km(args: argparse.Namespace) -> int:
 
     traj = load_trajectory(args.path, goals=_parse_goals(args.goals))
     # The detector fits its KramersMoyal (km_) on the record: report that one, fit once.
-    km = KramersMoyal(window=args.window_s, mode=args.mode, jump_method=args.jump_method)
+    km = KramersMoyal(window_s=args.window_s, window_kind=args.window_kind, jump_method=args.jump_method)
     det = JumpDetector(km=km).fit(traj)
     km = det.km_
     if args.json:
@@ -302,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("path", help="trajectory file (.csv with header t,x,y,z; .parquet; .npz)")
     p.add_argument("--goals", default=None, help="known goals as JSON or a JSON file (else the sidecar)")
     p.add_argument("--window-s", type=float, default=4.0, help="time-local window (s)")
-    p.add_argument("--mode", choices=("centred", "causal"), default="centred", help="window placement")
+    p.add_argument("--window-kind", choices=("centred", "causal"), default="centred", help="window placement")
     p.add_argument(
         "--jump-method", choices=("mixture", "moments"), default="mixture", help="eq 8-9 estimator"
     )

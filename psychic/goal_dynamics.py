@@ -47,7 +47,7 @@ def fit_goal_dynamics(
     train: Any,
     test: Any = None,
     *,
-    window: float = 0.5,
+    window_s: float = 0.5,
     proximity: float = 0.1,
     n_iter: int = 3,
     ssr: dict[str, Any] | None = None,
@@ -78,8 +78,7 @@ def fit_goal_dynamics(
             traj = check_trajectory(item[0], min_samples=13, name=name)
             ref = as_array(name, item[1], shape=traj.x.shape)
             det = JumpDetector().fit(traj)
-            size = det.jump_size_
-            out.append((goal_inputs(traj, window, det.jumps_, size), ref))
+            out.append((goal_inputs(traj, window_s, det.jumps_, det.jump_std_), ref))
         if not out:
             raise InsufficientDataError(f"{name}: no records")
         return out

@@ -83,12 +83,12 @@ class BayesianGoalPosterior(Estimator):
         ``goal_index_`` and every metric on it, does not depend on beta; the probabilities do.
     prior : (K,) array, optional
         Goal prior weights (normalised here); uniform by default.
-    window : float, optional
+    window_s : float, optional
         Seconds. None: ``x_0`` is the record's first sample (the published form). Otherwise ``x_0``
-        is the hand position ``window`` seconds earlier (the latest sample at or before
-        ``t - window``; the first sample while less than ``window`` has elapsed). This sliding origin
+        is the hand position ``window_s`` seconds earlier (the latest sample at or before
+        ``t - window_s``; the first sample while less than ``window_s`` has elapsed). This sliding origin
         is *our variant*: it forgets the path before a change of mind or a pick, so it recovers
-        faster, but a hand at rest for ``window`` seconds carries no evidence and returns the prior.
+        faster, but a hand at rest for ``window_s`` seconds carries no evidence and returns the prior.
 
     Attributes
     ----------
@@ -97,10 +97,10 @@ class BayesianGoalPosterior(Estimator):
     n_switches_ : number of changes of ``goal_index_``.
     """
 
-    def __init__(self, beta: float = 20.0, prior: Any = None, window: float | None = None) -> None:
+    def __init__(self, beta: float = 20.0, prior: Any = None, window_s: float | None = None) -> None:
         self.beta = beta
         self.prior = prior
-        self.window = window
+        self.window_s = window_s
 
     def fit(self, traj: Trajectory, goals: Any = None) -> BayesianGoalPosterior:
         if not isinstance(traj, Trajectory):
@@ -111,10 +111,10 @@ class BayesianGoalPosterior(Estimator):
         g = _check_goals(goals, traj.n_axes)
         beta = as_positive("beta", self.beta)
         log_prior = _log_prior(self.prior, g.shape[0])
-        if self.window is None:
+        if self.window_s is None:
             j = np.zeros(traj.n_samples, dtype=int)
         else:
-            w = as_positive("window", self.window)
+            w = as_positive("window_s", self.window_s)
             j = np.maximum(np.searchsorted(traj.t, traj.t - w, side="right") - 1, 0)
         self.posterior_ = np.exp(goal_log_posterior(traj.x, traj.x[j], g, beta, log_prior))
         self.goal_index_ = np.argmax(self.posterior_, axis=1)
@@ -131,16 +131,16 @@ class BayesianGoalPosterior(Estimator):
 
 class BayesianGoalFilter:
     """Streaming form of :class:`BayesianGoalPosterior`: ``update(t, x)`` per sample, O(1) amortised
-    (with a window, a deque holds the samples of the last ``window`` seconds). Its posteriors equal
+    (with a window, a deque holds the samples of the last ``window_s`` seconds). Its posteriors equal
     the batch ones on the same samples."""
 
     def __init__(
-        self, goals: Any, *, beta: float = 20.0, prior: Any = None, window: float | None = None
+        self, goals: Any, *, beta: float = 20.0, prior: Any = None, window_s: float | None = None
     ) -> None:
         self.goals = _check_goals(goals, None)
         self.beta = as_positive("beta", beta)
         self._log_prior = _log_prior(prior, self.goals.shape[0])
-        self.window = None if window is None else as_positive("window", window)
+        self.window_s = None if window_s is None else as_positive("window_s", window_s)
         self.reset()
 
     def reset(self) -> None:
@@ -158,12 +158,12 @@ class BayesianGoalFilter:
         self._t = t
         if self._first is None:
             self._first = x
-        if self.window is None:
+        if self.window_s is None:
             origin = self._first
         else:
             # Keep the latest sample at or before t - window at the front: it is the origin.
             self._buf.append((t, x))
-            cutoff = t - self.window
+            cutoff = t - self.window_s
             while len(self._buf) >= 2 and self._buf[1][0] <= cutoff:
                 self._buf.popleft()
             origin = self._buf[0][1]

@@ -136,17 +136,17 @@ class GoalTracker(Estimator):
         ``(xi1, xi2, xi3, xi4)`` of eq 13: settling pull (1/s), run-ahead speed (m/s), jump push
         (1/s), known-goal attraction (1/s). Equal by default; :func:`fit_goal_dynamics`
         fits them.
-    window : float
+    window_s : float
         Window (s) of the settledness statistic and of the motion direction.
     proximity : float
         Length scale (m) of the softmax proximity weights.
     match_radius : float
         ``"disc"``: a dynamic goal within this distance (m) of a known goal takes its label.
-    min_dwell : float
+    min_dwell_s : float
         ``"disc"``: shortest settled stretch (s) that makes a discovered goal.
     jumps : (T-1, D) bool, optional
         Precomputed jump flags; by default a :class:`psychic.JumpDetector` is fitted.
-    jump_size : (D,) float, optional
+    jump_std : (D,) float, optional
         Jump sizes sigma_b (m) with precomputed ``jumps``; from the detector's fit otherwise.
 
     Attributes
@@ -166,35 +166,35 @@ class GoalTracker(Estimator):
         mode: str = "det",
         *,
         xi: Any = DEFAULT_XI,
-        window: float = 0.5,
+        window_s: float = 0.5,
         proximity: float = 0.1,
         match_radius: float = 0.05,
-        min_dwell: float = 0.5,
+        min_dwell_s: float = 0.5,
         jumps: Any = None,
-        jump_size: Any = None,
+        jump_std: Any = None,
     ) -> None:
         self.mode = mode
         self.xi = xi
-        self.window = window
+        self.window_s = window_s
         self.proximity = proximity
         self.match_radius = match_radius
-        self.min_dwell = min_dwell
+        self.min_dwell_s = min_dwell_s
         self.jumps = jumps
-        self.jump_size = jump_size
+        self.jump_std = jump_std
 
     def fit(self, traj: Trajectory) -> GoalTracker:
         mode = as_choice("mode", self.mode, GOAL_MODES)
         xi = check_xi(self.xi)
-        window = as_positive("window", self.window)
+        window = as_positive("window_s", self.window_s)
         proximity = as_positive("proximity", self.proximity)
         radius = as_positive("match_radius", self.match_radius)
-        min_dwell = as_positive("min_dwell", self.min_dwell, allow_zero=True)
+        min_dwell = as_positive("min_dwell_s", self.min_dwell_s, allow_zero=True)
         traj = check_trajectory(traj, min_samples=13)
         goals = traj.goals
         if mode in ("nn", "det") and goals is None:
             raise ValidationError(f"traj: mode {mode!r} needs known goals (traj.goals); 'disc' works without")
-        jumps, jump_size = self._jumps(traj)
-        inp = goal_inputs(traj, window, jumps, jump_size)
+        jumps, jump_std = self._jumps(traj)
+        inp = goal_inputs(traj, window, jumps, jump_std)
         settled, direction = inp.settled, inp.direction
         g = integrate_goal(inp, xi, proximity)
         idx = goal_label(mode, traj.x, g, goals, radius)
@@ -218,13 +218,13 @@ class GoalTracker(Estimator):
             from .jumps import JumpDetector
 
             det = JumpDetector().fit(traj)
-            return det.jumps_, det.jump_size_
+            return det.jumps_, det.jump_std_
         jumps = as_array("jumps", self.jumps, shape=(traj.n_samples - 1, traj.n_axes)) > 0
-        if self.jump_size is None:
-            raise ValidationError("jump_size: needed with precomputed jumps (the sigma_b per axis, m)")
-        size = as_array("jump_size", self.jump_size, shape=(traj.n_axes,))
+        if self.jump_std is None:
+            raise ValidationError("jump_std: needed with precomputed jumps (the sigma_b per axis, m)")
+        size = as_array("jump_std", self.jump_std, shape=(traj.n_axes,))
         if np.any(size < 0):
-            raise ValidationError(f"jump_size: expected non-negative sizes, got {size.tolist()}")
+            raise ValidationError(f"jump_std: expected non-negative values, got {size.tolist()}")
         return jumps, size
 
     def accuracy(self, goal_index: Any) -> float:

@@ -106,7 +106,7 @@ class JumpDetector(Estimator):
 
     Parameters
     ----------
-    window : int
+    window_steps : int
         Steps per ECOD window.
     threshold : float or "model"
         A float (default 3.25): flag residuals beyond it in robust (windowed MAD) standard
@@ -139,7 +139,7 @@ class JumpDetector(Estimator):
 
     def __init__(
         self,
-        window: int = 200,
+        window_steps: int = 200,
         *,
         threshold: str | float = 3.25,
         min_posterior: float = 0.5,
@@ -148,7 +148,7 @@ class JumpDetector(Estimator):
         sync_z: float = 2.0,
         km: KramersMoyal | None = None,
     ) -> None:
-        self.window = window
+        self.window_steps = window_steps
         self.threshold = threshold
         self.min_posterior = min_posterior
         self.budget_z = budget_z
@@ -157,7 +157,7 @@ class JumpDetector(Estimator):
         self.km = km
 
     def _check_params(self) -> None:
-        as_int("window", self.window, minimum=10)
+        as_int("window_steps", self.window_steps, minimum=10)
         if self.threshold != "model":
             as_positive("threshold", self.threshold)
         as_fraction("min_posterior", self.min_posterior, open_low=True, open_high=True)
@@ -180,7 +180,7 @@ class JumpDetector(Estimator):
         # weight is N(0, sigma**2) off the jumps, and jumps are a few per cent of steps.
         u = e / np.sqrt(km.step_weight_)
         z = np.zeros_like(e)
-        for lo, hi in _blocks(n, self.window):
+        for lo, hi in _blocks(n, self.window_steps):
             mad = 1.482602218505602 * np.median(np.abs(u[lo:hi] - np.median(u[lo:hi], axis=0)), axis=0)
             mad = np.maximum(mad, 1e-6 * np.sqrt(np.maximum(g.diffusion, 1e-300)) + 1e-300)
             z[lo:hi] = (u[lo:hi] - np.median(u[lo:hi], axis=0)) / mad
@@ -199,7 +199,7 @@ class JumpDetector(Estimator):
         joint = np.zeros(n)
         in_budget = np.zeros((n, dim), dtype=bool)
         joint_budget = np.zeros(n, dtype=bool)
-        for lo, hi in _blocks(n, self.window):
+        for lo, hi in _blocks(n, self.window_steps):
             per_axis, js = ecod_window_scores(z[lo:hi])
             scores[lo:hi], joint[lo:hi] = per_axis, js
             t_w = float(dt[lo:hi].sum())
@@ -236,7 +236,7 @@ class JumpDetector(Estimator):
         return jump_budget(expected, self.budget_z)
 
     @property
-    def jump_size_(self) -> np.ndarray:
+    def jump_std_(self) -> np.ndarray:
         """Estimated jump size sigma_b (D,) in metres: the root of the fitted jump variance."""
         check_fitted(self, "km_")
         return np.sqrt(np.maximum(self.km_.global_.jump_var, 0.0))

@@ -14,7 +14,7 @@ Finite-dt correction
 At 20 Hz the drift leaks into the raw moments (``M2 += mu**2 dt``, ``M4 += 6 mu**2 M2 dt + ...``),
 and during a fast reach that leakage dwarfs the noise. The correction removes it exactly in
 expectation: each increment is detrended by the leave-one-out mean velocity of its neighbours
-(``drift_window`` seconds), and the parameters are read off the *cumulants* of the residuals,
+(``drift_window_s`` seconds), and the parameters are read off the *cumulants* of the residuals,
 which for a drift held constant over the neighbourhood are exactly
 
     kappa2 = (sigma**2 + lambda sigma_b**2) w2,  kappa4 = 3 lambda sigma_b**4 w4,
@@ -112,9 +112,9 @@ class KramersMoyal(Estimator):
 
     Parameters
     ----------
-    window : float
+    window_s : float
         Width of the time-local window in seconds.
-    mode : {"centred", "causal"}
+    window_kind : {"centred", "causal"}
         Centred windows for offline analysis, causal (past-only) ones for online use.
     correction : bool
         Apply the finite-dt drift correction (module docstring). ``False`` gives the raw
@@ -128,7 +128,7 @@ class KramersMoyal(Estimator):
         from a windowed EM started from the whole-record fit: each step's posterior uses its
         own window's parameters, so a stretch with more diffusion is not mistaken for one with
         more jumps.
-    drift_window : float
+    drift_window_s : float
         Neighbourhood (seconds) whose leave-one-out mean velocity detrends each increment.
     shrinkage : float
         Prior weight (seconds of whole-record data) added to each local window.
@@ -167,12 +167,12 @@ class KramersMoyal(Estimator):
 
     def __init__(
         self,
-        window: float = 4.0,
+        window_s: float = 4.0,
         *,
-        mode: str = "centred",
+        window_kind: str = "centred",
         correction: bool = True,
         jump_method: str = "mixture",
-        drift_window: float = 0.4,
+        drift_window_s: float = 0.4,
         shrinkage: float = 2.0,
         pool_jump_var: bool = True,
         kurtosis_z: float = 2.0,
@@ -180,11 +180,11 @@ class KramersMoyal(Estimator):
         diffusion_floor: float = 1e-12,
         min_samples: int = 10,
     ) -> None:
-        self.window = window
-        self.mode = mode
+        self.window_s = window_s
+        self.window_kind = window_kind
         self.correction = correction
         self.jump_method = jump_method
-        self.drift_window = drift_window
+        self.drift_window_s = drift_window_s
         self.shrinkage = shrinkage
         self.pool_jump_var = pool_jump_var
         self.kurtosis_z = kurtosis_z
@@ -193,10 +193,10 @@ class KramersMoyal(Estimator):
         self.min_samples = min_samples
 
     def _check_params(self) -> None:
-        as_positive("window", self.window)
-        as_choice("mode", self.mode, ("centred", "causal"))
+        as_positive("window_s", self.window_s)
+        as_choice("window_kind", self.window_kind, ("centred", "causal"))
         as_choice("jump_method", self.jump_method, ("mixture", "moments"))
-        as_positive("drift_window", self.drift_window)
+        as_positive("drift_window_s", self.drift_window_s)
         as_positive("shrinkage", self.shrinkage, allow_zero=True)
         as_positive("kurtosis_z", self.kurtosis_z, allow_zero=True)
         as_int("n_clean", self.n_clean, minimum=0)
@@ -217,7 +217,7 @@ class KramersMoyal(Estimator):
         total = float(dt.sum())
         shrink = self.shrinkage / total
 
-        a, b = window_bounds(te, self.window, self.mode, min_count=3)
+        a, b = window_bounds(te, self.window_s, self.window_kind, min_count=3)
         tw = window_sum(dt, a, b)[:, None]
         self.t_ = te
         raw_local = [window_sum(d**p, a, b) for p in (1, 2, 4, 6)]
@@ -344,7 +344,7 @@ class KramersMoyal(Estimator):
         drift estimate's own noise, ``w2 = dt (1 + r)`` exactly and ``w4, w6 = dt (1 + r**3),
         dt (1 + r**5)`` (exact for equal weights; those terms are O(r**3) anyway).
         """
-        a, b = window_bounds(te, self.drift_window, self.mode, min_count=2, exclude_self=True)
+        a, b = window_bounds(te, self.drift_window_s, self.window_kind, min_count=2, exclude_self=True)
         # A floor keeps every neighbourhood estimable when all of it looks like jumps.
         w = np.maximum(weights, 1e-3)
         wd = w * d
@@ -355,12 +355,12 @@ class KramersMoyal(Estimator):
             s = window_sum(v, lo, hi)
             return s - v if centred else s
 
-        centred = self.mode == "centred"
+        centred = self.window_kind == "centred"
         nb_d, nb_t, nb_tt = nb(wd, a, b, centred), nb(wt, a, b, centred), nb(wwt, a, b, centred)
         # The first causal step has no past: detrend it with the next steps instead.
         empty = nb_t[:, 0] <= 0
         if np.any(empty):
-            a2, b2 = window_bounds(te, self.drift_window, "centred", min_count=2, exclude_self=True)
+            a2, b2 = window_bounds(te, self.drift_window_s, "centred", min_count=2, exclude_self=True)
             nb_d[empty] = nb(wd, a2, b2, True)[empty]
             nb_t[empty] = nb(wt, a2, b2, True)[empty]
             nb_tt[empty] = nb(wwt, a2, b2, True)[empty]

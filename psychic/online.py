@@ -11,7 +11,7 @@ bounded windows and running sums, so the work per sample does not grow with the 
 - **Jumps**: :class:`psychic.online_jumps.StreamingJumpTest`, the offline
   :class:`psychic.JumpDetector`'s rule on bounded sorted windows of detrended residuals.
 - **Kramers–Moyal**: causal windowed raw moments ``M1, M2, M4, M6`` of the increments over the
-  last ``km_window`` seconds and their eq 8–9 jump parameters (``Belief.km``); the model's
+  last ``km_window_s`` seconds and their eq 8–9 jump parameters (``Belief.km``); the model's
   diffusion, jump rate and jump variance from running sums over the prefix (non-jump residual
   power, jump count and jump residual power).
 - **Goals**: :class:`psychic.settle.SettledScore` (causal settledness) and
@@ -69,20 +69,20 @@ class OnlineInference:
         Operator model updated online.
     degree : int
         SINDy drift library degree (as :class:`psychic.SindyOperator`).
-    xi, window, proximity, match_radius
+    xi, window_s, proximity, match_radius
         Eq-13 weights, settledness window (s), proximity scale (m), disc label radius (m).
-    jump_window : int
+    jump_window_steps : int
         Residuals per axis in the jump detector's sorted window.
     threshold, budget_z, sync_alpha, sync_z
         As :class:`psychic.JumpDetector`.
     prior_jump_rate, prior_time : float
         The jump budget's rate (1/s) is ``(jumps seen + prior_jump_rate prior_time) /
         (elapsed + prior_time)``.
-    km_window : float
+    km_window_s : float
         Window (s) of the causal KM moments.
-    detrend : int
+    detrend_steps : int
         Steps in the local drift estimate that the jump test's residuals are taken from.
-    min_window : int
+    min_window_steps : int
         Residuals needed in the jump window before jumps are flagged.
     horizon : float, optional
         Prediction horizon (s); ``dt`` by default.
@@ -105,19 +105,19 @@ class OnlineInference:
         model: str = "sindy",
         degree: int = 1,
         xi: Any = DEFAULT_XI,
-        window: float = 0.5,
+        window_s: float = 0.5,
         proximity: float = 0.1,
         match_radius: float = 0.05,
-        jump_window: int = 200,
+        jump_window_steps: int = 200,
         threshold: float = 3.25,
         budget_z: float = 3.0,
         sync_alpha: float = 1e-3,
         sync_z: float = 2.0,
         prior_jump_rate: float = 0.3,
         prior_time: float = 5.0,
-        km_window: float = 5.0,
-        detrend: int = 10,
-        min_window: int = 20,
+        km_window_s: float = 5.0,
+        detrend_steps: int = 10,
+        min_window_steps: int = 20,
         horizon: float | None = None,
         ssr: dict[str, Any] | None = None,
         refit_every: int = 1,
@@ -137,19 +137,19 @@ class OnlineInference:
         self.goals = goals
         self.degree = as_int("degree", degree, minimum=1)
         self.xi = check_xi(xi)
-        self.window = as_positive("window", window)
+        self.window_s = as_positive("window_s", window_s)
         self.proximity = as_positive("proximity", proximity)
         self.match_radius = as_positive("match_radius", match_radius)
-        self.jump_window = as_int("jump_window", jump_window, minimum=10)
+        self.jump_window_steps = as_int("jump_window_steps", jump_window_steps, minimum=10)
         self.threshold = as_positive("threshold", threshold)
         self.budget_z = as_positive("budget_z", budget_z, allow_zero=True)
         self.sync_alpha = as_positive("sync_alpha", sync_alpha)
         self.sync_z = as_positive("sync_z", sync_z, allow_zero=True)
         self.prior_jump_rate = as_positive("prior_jump_rate", prior_jump_rate, allow_zero=True)
         self.prior_time = as_positive("prior_time", prior_time)
-        self.km_window = as_positive("km_window", km_window)
-        self.detrend = as_int("detrend", detrend, minimum=3)
-        self.min_window = as_int("min_window", min_window, minimum=5)
+        self.km_window_s = as_positive("km_window_s", km_window_s)
+        self.detrend_steps = as_int("detrend_steps", detrend_steps, minimum=3)
+        self.min_window_steps = as_int("min_window_steps", min_window_steps, minimum=5)
         self.horizon = self.dt if horizon is None else as_positive("horizon", horizon)
         self.ssr = {"alpha": 1e-6, "criteria": "coefficient_value", "normalize_columns": True}
         if ssr is not None:
@@ -196,18 +196,18 @@ class OnlineInference:
         self._coef = np.zeros((d, p))
         self._jumps = StreamingJumpTest(
             d,
-            window_steps=self.jump_window,
+            window_steps=self.jump_window_steps,
             threshold=self.threshold,
             budget_z=self.budget_z,
             sync_alpha=self.sync_alpha,
             sync_z=self.sync_z,
             prior_jump_rate=self.prior_jump_rate,
             prior_time=self.prior_time,
-            min_window=self.min_window,
-            detrend=self.detrend,
+            min_window_steps=self.min_window_steps,
+            detrend_steps=self.detrend_steps,
         )
-        self._settle = SettledScore(d, self.window)
-        self._km = StreamingKM(d, self.km_window)
+        self._settle = SettledScore(d, self.window_s)
+        self._km = StreamingKM(d, self.km_window_s)
         self._calm_e2 = np.zeros(d)
         self._jump_e2 = np.zeros(d)
         self._g = x.copy()

@@ -1,7 +1,7 @@
 """The streaming jump test of :class:`psychic.OnlineInference`: constant cost per sample.
 
 The residual of each step is its increment less the local drift (the mean velocity of the last
-``detrend`` non-jump steps; a jump step enters that mean as the mean itself, so a jump does not
+``detrend_steps`` non-jump steps; a jump step enters that mean as the mean itself, so a jump does not
 leak into the next steps' drift), as the offline :class:`psychic.JumpDetector` detrends by
 windowed means. Per axis it is standardised by the median and MAD of a sorted window of the last
 ``window_steps`` residuals. In place of refitting ECOD on the window, the window's empirical CDF
@@ -54,20 +54,20 @@ class StreamingJumpTest:
         sync_z: float,
         prior_jump_rate: float,
         prior_time: float,
-        min_window: int,
-        detrend: int,
+        min_window_steps: int,
+        detrend_steps: int,
     ) -> None:
         self.n_axes = n_axes
         self.window_steps, self.threshold, self.budget_z = window_steps, threshold, budget_z
         self.sync_z, self.prior_jump_rate, self.prior_time = sync_z, prior_jump_rate, prior_time
-        self.min_window, self.detrend = min_window, detrend
+        self.min_window_steps, self.detrend_steps = min_window_steps, detrend_steps
         self._chi = float(chdtri(n_axes, sync_alpha)) if n_axes >= 2 else np.inf
         self.reset()
 
     def reset(self) -> None:
         d = self.n_axes
         self._windows = [SortedWindow(self.window_steps) for _ in range(d)]
-        self._recent: deque[np.ndarray] = deque(maxlen=self.detrend)
+        self._recent: deque[np.ndarray] = deque(maxlen=self.detrend_steps)
         self.n_jumps = np.zeros(d)
         self.calm_time = np.zeros(d)
         self.elapsed = 0.0
@@ -92,7 +92,7 @@ class StreamingJumpTest:
         for a, w in enumerate(self._windows):
             w.push(float(u[a]))
             n = len(w)
-            if n < self.min_window:
+            if n < self.min_window_steps:
                 continue
             med, mad = w.median_mad()
             z[a] = (u[a] - med) / max(mad, 1e-12 * (abs(med) + 1.0), 1e-300)

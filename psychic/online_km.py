@@ -13,12 +13,12 @@ __all__ = ["StreamingKM"]
 
 
 class StreamingKM:
-    """Causal windowed raw moments ``M1, M2, M4, M6`` of the increments over the last ``window``
+    """Causal windowed raw moments ``M1, M2, M4, M6`` of the increments over the last ``window_s``
     seconds (at least three steps) and their eq 8–9 parameters, at a constant cost per step:
-    the streaming form of :class:`KramersMoyal`'s raw moments (``mode="causal"``)."""
+    the streaming form of :class:`KramersMoyal`'s raw moments (``window_kind="causal"``)."""
 
-    def __init__(self, n_axes: int, window: float) -> None:
-        self.n_axes, self.window = n_axes, window
+    def __init__(self, n_axes: int, window_s: float) -> None:
+        self.n_axes, self.window_s = n_axes, window_s
         self._steps: deque[tuple[float, np.ndarray, float]] = deque()
         self._sum = np.zeros((4, n_axes))
         self._time = 0.0
@@ -29,7 +29,7 @@ class StreamingKM:
         self._steps.append((t, powers, dt))
         self._sum += powers
         self._time += dt
-        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window + 1e-9:
+        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window_s + 1e-9:
             _, old, old_dt = self._steps.popleft()
             self._sum -= old
             self._time -= old_dt

@@ -1,6 +1,6 @@
 """Settledness (paper eq 11–12), offline and streaming.
 
-Over a causal window of ``window`` seconds the drift signal-to-noise ratio
+Over a causal window of ``window_s`` seconds the drift signal-to-noise ratio
 ``R = |mean(v)| / std(v)`` of the hand velocity ``v`` is large while the hand travels and small
 while it lingers. With a robust centre and spread (median and MAD, the MAD floored) of the steps
 that look settled, ``S_settled = (1 + erf((c - R) / (sqrt(2) MAD))) / 2`` where ``c`` is the
@@ -54,7 +54,7 @@ def _s_settled(r: Any, null95: Any, mad: Any) -> np.ndarray:
     return 0.5 * (1.0 + erf((centre - np.asarray(r)) / (np.sqrt(2.0) * np.asarray(mad))))
 
 
-def settledness(traj: Trajectory, window: float = 0.5, mad_floor: float = 0.05) -> np.ndarray:
+def settledness(traj: Trajectory, window_s: float = 0.5, mad_floor: float = 0.05) -> np.ndarray:
     """``S_settled`` (T,) in [0, 1] from the windowed drift SNR (eq 11–12).
 
     The robust centre and spread are those of the steps that look settled under a
@@ -63,7 +63,7 @@ def settledness(traj: Trajectory, window: float = 0.5, mad_floor: float = 0.05) 
     dwelling below ``S_settled = 0.5``; with fewer than five such steps, of all steps.
     """
     v = traj.increments / traj.dt[:, None]
-    a, b = window_bounds(traj.t[1:], window, "causal", min_count=3)
+    a, b = window_bounds(traj.t[1:], window_s, "causal", min_count=3)
     n_w = (b - a)[:, None].astype(float)
     mean = window_sum(v, a, b) / n_w
     var = np.maximum(window_sum(v**2, a, b) / n_w - mean**2, 0.0)
@@ -138,13 +138,13 @@ class SettledScore:
 
     The streaming protocol of :class:`psychic.OnlineInference`: ``reset()`` and
     ``update(t, x) -> Settled`` with the hand position ``x`` (D,) at time ``t`` (s). Keeps the
-    velocity sums of the last ``window`` seconds and a sorted history of the last ``history``
+    velocity sums of the last ``window_s`` seconds and a sorted history of the last ``history``
     calm SNR values (their median and MAD), so each update costs O(history) at most,
     independent of the stream's length. The first sample reads as settled.
     """
 
-    def __init__(self, n_axes: int, window: float = 0.5, mad_floor: float = 0.05, history: int = 400):
-        self.n_axes, self.window, self.mad_floor, self.history = n_axes, window, mad_floor, history
+    def __init__(self, n_axes: int, window_s: float = 0.5, mad_floor: float = 0.05, history: int = 400):
+        self.n_axes, self.window_s, self.mad_floor, self.history = n_axes, window_s, mad_floor, history
         self._null_d = float(np.sqrt(chdtri(n_axes, 0.05)))
         self.reset()
 
@@ -174,8 +174,8 @@ class SettledScore:
         self._steps.append((t, v))
         self._sum += v
         self._sum2 += v * v
-        # Same window as window_bounds(..., "causal", min_count=3): within `window`, at least 3.
-        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window + 1e-9:
+        # Same window as window_bounds(..., "causal", min_count=3): within `window_s`, at least 3.
+        while len(self._steps) > 3 and self._steps[0][0] <= t - self.window_s + 1e-9:
             _, old = self._steps.popleft()
             self._sum -= old
             self._sum2 -= old * old

@@ -83,10 +83,10 @@ def evaluate_record(item: Simulated, cfg: StudyConfig) -> dict[str, Any]:
     # Offline: one jump detection, three goal tracks, one NLL fit, three SINDy fits.
     t0 = time.perf_counter()
     det = JumpDetector().fit(traj)
-    size = det.jump_size_
+    size = det.jump_std_
     tracks = {}
     for g in GOAL_STRATEGIES:
-        gt = GoalTracker(_MODE_OF[g], jumps=det.jumps_, jump_size=size, match_radius=cfg.match_radius)
+        gt = GoalTracker(_MODE_OF[g], jumps=det.jumps_, jump_std=size, match_radius=cfg.match_radius)
         gt.fit(traj)
         tracks[g] = gt.goal_
         score_goals(g, "offline", gt.goal_index_)
@@ -119,7 +119,7 @@ def evaluate_record(item: Simulated, cfg: StudyConfig) -> dict[str, Any]:
     if task == "two-goal" and len(seq) == 2:
         hidden = goals[seq[1]]
         partial = Trajectory(traj.t, x, goals=np.delete(goals, seq[1], axis=0))
-        gt = GoalTracker("disc", jumps=det.jumps_, jump_size=size, match_radius=cfg.match_radius).fit(partial)
+        gt = GoalTracker("disc", jumps=det.jumps_, jump_std=size, match_radius=cfg.match_radius).fit(partial)
         dd = discovery_distance(gt.discovered_, hidden[None], radius=cfg.match_radius)
         discovery = {
             "trajectory": name,

@@ -39,7 +39,7 @@ def test_km_on_parquet_and_npz(tmp_path, capsys):
     for ext in ("parquet", "npz"):
         out = tmp_path / f"t.{ext}"
         assert main(["simulate", "--seed", "1", "--duration", "20", "--out", str(out)]) == 0
-        assert main(["km", str(out), "--jump-method", "moments", "--mode", "causal"]) == 0
+        assert main(["km", str(out), "--jump-method", "moments", "--window-kind", "causal"]) == 0
     capsys.readouterr()
 
 

@@ -47,16 +47,16 @@ def _fit(est, sim):
 
 
 ESTIMATORS = [
-    lambda: KramersMoyal(window=3.0),
-    lambda: JumpDetector(window=150),
-    lambda: GoalTracker("det", window=0.4),
+    lambda: KramersMoyal(window_s=3.0),
+    lambda: JumpDetector(window_steps=150),
+    lambda: GoalTracker("det", window_s=0.4),
     lambda: BayesianGoalPosterior(beta=15.0),
     lambda: SindyOperator(degree=1, min_samples=30),
     lambda: NLLOperator(max_iter=30),
 ]
 UNFITTED_USE = {
     KramersMoyal: lambda e: e.summary(),
-    JumpDetector: lambda e: e.jump_size_,
+    JumpDetector: lambda e: e.jump_std_,
     GoalTracker: lambda e: e.accuracy(np.zeros(3, dtype=int)),
     BayesianGoalPosterior: lambda e: e.accuracy(np.zeros(3, dtype=int)),
     SindyOperator: lambda e: e.drift(np.zeros((1, 3)), np.zeros((1, 3))),

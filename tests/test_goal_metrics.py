@@ -76,7 +76,7 @@ def test_closed_form_two_goals_on_a_line():
 def test_window_uses_the_sample_window_seconds_earlier(sim):
     s = sim("change-of-mind", 2, jitter=0.3)
     traj = s.trajectory
-    est = BayesianGoalPosterior(beta=15.0, prior=[0.2, 0.3, 0.5], window=0.7).fit(traj)
+    est = BayesianGoalPosterior(beta=15.0, prior=[0.2, 0.3, 0.5], window_s=0.7).fit(traj)
     j = np.array([max(np.flatnonzero(traj.t <= ti - 0.7), default=0) for ti in traj.t])
     ref = _reference(traj.x, traj.x[j], traj.goals, 15.0, [0.2, 0.3, 0.5])
     np.testing.assert_allclose(est.posterior_, ref, rtol=0, atol=1e-12)
@@ -90,7 +90,7 @@ def test_window_at_rest_returns_the_prior():
     x = np.vstack([_line(goals[1], 21), np.repeat(goals[1][None], 40, axis=0)])
     traj = Trajectory(np.arange(len(x)) * 0.05, x, goals=goals)
     prior = np.array([0.5, 0.2, 0.3])
-    p = BayesianGoalPosterior(prior=prior, window=1.0).fit(traj).posterior_
+    p = BayesianGoalPosterior(prior=prior, window_s=1.0).fit(traj).posterior_
     np.testing.assert_allclose(p[-15:], np.tile(prior, (15, 1)), rtol=0, atol=1e-15)
     assert BayesianGoalPosterior(prior=prior).fit(traj).posterior_[-1, 1] > 0.99  # the published form
 
@@ -100,14 +100,14 @@ def test_invariant_to_translation_rotation_and_goal_permutation(sim):
     traj = s.trajectory
     prior = np.array([0.5, 0.3, 0.2])
     for window in (None, 0.8):
-        p = BayesianGoalPosterior(prior=prior, window=window).fit(traj).posterior_
+        p = BayesianGoalPosterior(prior=prior, window_s=window).fit(traj).posterior_
         shift = np.array([1.3, -7.0, 0.4])
         q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
         moved = Trajectory(traj.t, traj.x @ q.T + shift, goals=traj.goals @ q.T + shift)
-        pm = BayesianGoalPosterior(prior=prior, window=window).fit(moved).posterior_
+        pm = BayesianGoalPosterior(prior=prior, window_s=window).fit(moved).posterior_
         np.testing.assert_allclose(pm, p, rtol=0, atol=1e-12)
         perm = np.array([2, 0, 1])
-        pp = BayesianGoalPosterior(prior=prior[perm], window=window).fit(traj, goals=traj.goals[perm])
+        pp = BayesianGoalPosterior(prior=prior[perm], window_s=window).fit(traj, goals=traj.goals[perm])
         np.testing.assert_allclose(pp.posterior_, p[:, perm], rtol=0, atol=1e-12)
 
 
@@ -115,8 +115,8 @@ def test_invariant_to_translation_rotation_and_goal_permutation(sim):
 def test_streaming_equals_batch(sim, window):
     s = sim("tour", 1, duration=20.0, jitter=0.4)
     traj = s.trajectory
-    batch = BayesianGoalPosterior(beta=25.0, prior=[1, 2, 3], window=window).fit(traj).posterior_
-    filt = BayesianGoalFilter(traj.goals, beta=25.0, prior=[1, 2, 3], window=window)
+    batch = BayesianGoalPosterior(beta=25.0, prior=[1, 2, 3], window_s=window).fit(traj).posterior_
+    filt = BayesianGoalFilter(traj.goals, beta=25.0, prior=[1, 2, 3], window_s=window)
     stream = np.array([filt.update(ti, xi) for ti, xi in zip(traj.t, traj.x, strict=True)])
     np.testing.assert_allclose(stream, batch, rtol=0, atol=1e-12)
     filt.reset()  # a new record; and a caller reusing one buffer for every sample
@@ -142,7 +142,7 @@ def test_huge_distances_do_not_overflow():
     np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-12)
     np.testing.assert_array_equal(p[:, 0], 0.0)  # zero prior rules goal 0 out
     np.testing.assert_allclose(p[2], [0.0, 1.0, 0.0], atol=1e-12)
-    f = BayesianGoalFilter(goals, window=0.05)
+    f = BayesianGoalFilter(goals, window_s=0.05)
     assert np.all(np.isfinite([f.update(ti, xi) for ti, xi in zip(traj.t, x, strict=True)]))
 
 
@@ -158,7 +158,7 @@ def test_two_goal_records_windowed_beats_nearest_goal(sim):
         s = sim("two-goal", seed)
         traj, truth = s.trajectory, s.truth
         preds = {
-            "win": BayesianGoalPosterior(window=1.0).fit(traj).goal_index_,
+            "win": BayesianGoalPosterior(window_s=1.0).fit(traj).goal_index_,
             "full": BayesianGoalPosterior().fit(traj).goal_index_,
             "nn": nearest_goal_index(traj.x, traj.goals),
         }
@@ -276,13 +276,13 @@ def test_errors_name_the_argument(sim):
     with pytest.raises(ValidationError, match="beta"):
         BayesianGoalPosterior(beta=0.0).fit(traj)
     with pytest.raises(ValidationError, match="window"):
-        BayesianGoalPosterior(window=0.0).fit(traj)
+        BayesianGoalPosterior(window_s=0.0).fit(traj)
     with pytest.raises(ValidationError, match="traj"):
         BayesianGoalPosterior().fit(traj.x)
     with pytest.raises(NotFittedError):
         BayesianGoalPosterior().accuracy(np.zeros(traj.n_samples))
-    est = BayesianGoalPosterior(window=1.0)
-    assert est.clone().get_params() == {"beta": 20.0, "prior": None, "window": 1.0}
+    est = BayesianGoalPosterior(window_s=1.0)
+    assert est.clone().get_params() == {"beta": 20.0, "prior": None, "window_s": 1.0}
     f = BayesianGoalFilter(traj.goals)
     f.update(0.0, traj.x[0])
     with pytest.raises(ValidationError, match="t: must be strictly increasing"):

@@ -91,7 +91,7 @@ def test_one_huge_jump_on_one_axis_is_found():
     assert not det.synchronous_[200]
     assert det.jumps_.sum() <= 3
     # The ECOD scores are the window's own tail surprise: bounded by log(window size).
-    assert det.scores_.max() <= np.log(det.window) + 1.0
+    assert det.scores_.max() <= np.log(det.window_steps) + 1.0
 
 
 def test_expected_rate_budget_caps_a_burst():
@@ -101,14 +101,14 @@ def test_expected_rate_budget_caps_a_burst():
     d = STEP_STD * rng.standard_normal((n, 1))
     d[1000:1120:4, 0] += 10 * STEP_STD * rng.choice([-1.0, 1.0], 30)
     x = np.concatenate([np.zeros((1, 1)), np.cumsum(d, axis=0)])
-    det = JumpDetector(window=200).fit(Trajectory(np.arange(n + 1) * 0.05, x))
+    det = JumpDetector(window_steps=200).fit(Trajectory(np.arange(n + 1) * 0.05, x))
     lam = det.km_.global_.jump_rate[0]
     expected = lam * 10.0  # one 200-step window lasts 10 s
     budget = int(np.ceil(expected + 3.0 * np.sqrt(expected) + 1.0))
     in_window = int(det.jumps_[1000:1200, 0].sum())
     assert budget <= in_window <= budget + 1 < 30  # +1: ECOD ties the two tails at equal rank
     # Without the budget (budget_z huge) every outlier is found: the cap is the budget's doing.
-    loose = JumpDetector(window=200, budget_z=1e3).fit(Trajectory(np.arange(n + 1) * 0.05, x))
+    loose = JumpDetector(window_steps=200, budget_z=1e3).fit(Trajectory(np.arange(n + 1) * 0.05, x))
     assert loose.jumps_[1000:1120:4, 0].sum() >= 29
 
 
@@ -129,8 +129,8 @@ def test_irregular_sampling(sim):
 
 def test_bad_input_and_not_fitted():
     traj = Trajectory(np.arange(30.0), np.zeros((30, 1)))
-    with pytest.raises(PsychicError, match="window: expected an integer >= 10"):
-        JumpDetector(window=3).fit(traj)
+    with pytest.raises(PsychicError, match="window_steps: expected an integer >= 10"):
+        JumpDetector(window_steps=3).fit(traj)
     with pytest.raises(PsychicError, match="threshold: expected a finite positive number"):
         JumpDetector(threshold=-1.0).fit(traj)
     with pytest.raises(PsychicError, match="km: expected a KramersMoyal"):

@@ -75,7 +75,7 @@ def test_raw_moments_match_slow_reference(sim):
     s = sim("two-goal", 3, duration=20.0, dropout=0.2, jitter=0.3)
     traj = s.trajectory
     for mode in ("centred", "causal"):
-        km = KramersMoyal(window=1.5, mode=mode).fit(traj)
+        km = KramersMoyal(window_s=1.5, window_kind=mode).fit(traj)
         d, dt, te = traj.increments, traj.dt, traj.t[1:]
         for i in range(0, len(dt), 7):
             if mode == "centred":
@@ -106,7 +106,7 @@ def test_time_local_estimates_track_a_change_of_parameters(sim):
     t = np.concatenate([ta.t, ta.t[-1] + 0.05 + tb.t])
     x = np.concatenate([ta.x, tb.x - tb.x[0] + ta.x[-1]])
     traj = Trajectory(t, x)
-    km = KramersMoyal(window=20.0, shrinkage=0.0).fit(traj)
+    km = KramersMoyal(window_s=20.0, shrinkage=0.0).fit(traj)
     first = km.t_ < ta.t[-1] - 10
     second = km.t_ > ta.t[-1] + 10
     lam_a, lam_b = np.median(km.jump_rate_[first]), np.median(km.jump_rate_[second])
@@ -118,7 +118,7 @@ def test_time_local_estimates_track_a_change_of_parameters(sim):
     crossing = km.t_[np.argmax(lam > 0.5 * (lam_a + lam_b))]
     assert abs(crossing - ta.t[-1]) < 20.0
     # Shrinkage pulls local values toward the whole record, never beyond it.
-    shrunk = KramersMoyal(window=20.0, shrinkage=20.0).fit(traj)
+    shrunk = KramersMoyal(window_s=20.0, shrinkage=20.0).fit(traj)
     assert lam_a < np.median(shrunk.jump_rate_[first]) < km.global_.jump_rate.mean()
 
 
@@ -168,12 +168,14 @@ def test_invariances(sim):
 
 def test_causal_estimates_use_only_the_past(sim):
     traj = sim("two-goal", 9, duration=30.0).trajectory
-    full = KramersMoyal(mode="causal", jump_method="moments", shrinkage=0.0).fit(traj)
+    full = KramersMoyal(window_kind="causal", jump_method="moments", shrinkage=0.0).fit(traj)
     k = 300
     # Changing the future must not change a causal raw moment at step k.
     x = traj.x.copy()
     x[k + 2 :] += np.random.default_rng(0).normal(0, 0.05, x[k + 2 :].shape)
-    other = KramersMoyal(mode="causal", jump_method="moments", shrinkage=0.0).fit(Trajectory(traj.t, x))
+    other = KramersMoyal(window_kind="causal", jump_method="moments", shrinkage=0.0).fit(
+        Trajectory(traj.t, x)
+    )
     for f in ("m1_", "m2_", "m4_", "m6_"):
         np.testing.assert_array_equal(getattr(other, f)[:k], getattr(full, f)[:k])
 
@@ -184,12 +186,12 @@ def test_bad_input():
     with pytest.raises(PsychicError, match="traj: expected a psychic.Trajectory, got ndarray"):
         KramersMoyal().fit(np.zeros((10, 2)))
     traj = Trajectory(np.arange(20.0), np.zeros((20, 1)))
-    with pytest.raises(PsychicError, match="mode: expected one of 'centred', 'causal'; got 'forward'"):
-        KramersMoyal(mode="forward").fit(traj)
-    with pytest.raises(PsychicError, match="window: expected a finite positive number"):
-        KramersMoyal(window=-1).fit(traj)
+    with pytest.raises(PsychicError, match="window_kind: expected one of 'centred', 'causal'; got 'forward'"):
+        KramersMoyal(window_kind="forward").fit(traj)
+    with pytest.raises(PsychicError, match="window_s: expected a finite positive number"):
+        KramersMoyal(window_s=-1).fit(traj)
     with pytest.raises(PsychicError, match="jump_method"):
         KramersMoyal(jump_method="kernel").fit(traj)
     with pytest.raises(NotFittedError, match="KramersMoyal is not fitted"):
         KramersMoyal().summary()
-    assert math.isclose(KramersMoyal(window=2.0).clone().window, 2.0)
+    assert math.isclose(KramersMoyal(window_s=2.0).clone().window_s, 2.0)

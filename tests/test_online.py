@@ -157,8 +157,8 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
     oi = OnlineInference(DT, traj.goals, "det")
     d = traj.n_axes
     history = 400  # SettledScore's default calm history
-    steps_max = int(np.ceil(oi.window / DT)) + 1
-    km_max = int(np.ceil(oi.km_window / DT)) + 1
+    steps_max = int(np.ceil(oi.window_s / DT)) + 1
+    km_max = int(np.ceil(oi.km_window_s / DT)) + 1
     worst: dict[str, int] = {}
 
     def note(key, n):
@@ -169,7 +169,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
         pushes.append(0)
         oi.update(t, x)
         for a, w in enumerate(oi._jumps._windows):
-            assert len(w.srt) == len(w.order) <= oi.jump_window
+            assert len(w.srt) == len(w.order) <= oi.jump_window_steps
             note(f"jw{a}", len(w))
         settle = oi._settle
         note("settle_steps", len(settle._steps))
@@ -180,12 +180,12 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
         note("recent", len(oi._jumps._recent))
         if i in (2500, traj.n_samples - 1):
             snapshots[i] = _container_sizes(oi)
-    assert all(worst[f"jw{a}"] == oi.jump_window for a in range(d))  # full, never more
+    assert all(worst[f"jw{a}"] == oi.jump_window_steps for a in range(d))  # full, never more
     assert worst["settle_steps"] <= steps_max and worst["km"] <= km_max, worst  # measured 10, 100
     # the calm-SNR histories fill up (400) and stop there
     assert worst["settle_calm"] == history and all(worst[f"settle_calm{k}"] == history for k in range(d))
-    assert worst["recent"] == oi.detrend
-    assert oi._jumps._recent.maxlen == oi.detrend
+    assert worst["recent"] == oi.detrend_steps
+    assert oi._jumps._recent.maxlen == oi.detrend_steps
     # Nothing else grows between samples 2500 and 5000 (lengths of every array and container).
     assert snapshots[2500] == snapshots[traj.n_samples - 1]
     assert max(pushes) <= 2 * d + 1  # one per axis (jumps), one combined and one per axis (calm)
@@ -486,7 +486,7 @@ def test_bad_samples_are_refused(samples, match):
         ({"dt": 0.0}, r"dt: expected a finite positive number"),
         ({"degree": 0}, r"degree: expected an integer >= 1"),
         ({"horizon": -1.0}, r"horizon: expected a finite positive number"),
-        ({"jump_window": 5}, r"jump_window: expected an integer >= 10"),
+        ({"jump_window_steps": 5}, r"jump_window_steps: expected an integer >= 10"),
         ({"ssr": [("alpha", 1.0)]}, r"ssr: expected a dict of SSR arguments, got list"),
     ],
 )

@@ -31,7 +31,7 @@ SETTINGS = {"deadline": None, "suppress_health_check": [HealthCheck.too_slow]}
 # Regression properties for bugs found here (overflowing steps, CSV-hostile axis names):
 # explicit examples first, then generation, no shrinking.
 KNOWN_BUG = {**SETTINGS, "report_multiple_bugs": False, "phases": [Phase.explicit, Phase.generate]}
-KM_VARIANTS = ({}, {"jump_method": "moments"}, {"mode": "causal"})
+KM_VARIANTS = ({}, {"jump_method": "moments"}, {"window_kind": "causal"})
 BAD_VALUES = (np.nan, np.inf, -np.inf)
 # Objects that are not arrays of numbers at all: each must be refused with a PsychicError.
 ODD_OBJECTS = (None, "abc", [[1.0, 2.0], [3.0]], {"a": 1}, 1j, object())

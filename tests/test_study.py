@@ -43,7 +43,7 @@ def test_scores_match_a_direct_recomputation():
     mine = s[s["trajectory"] == traj.name].set_index(["strategy", "mode"])["rss"]
     det = JumpDetector().fit(traj)
     size = np.sqrt(det.km_.global_.jump_var)
-    track = GoalTracker("det", jumps=det.jumps_, jump_size=size).fit(traj).goal_
+    track = GoalTracker("det", jumps=det.jumps_, jump_std=size).fit(traj).goal_
     model = SindyOperator().fit(traj, track)
     pred = model.predict(traj.x[:-1], track[:-1], traj.dt)
     assert mine[("SINDy/det", "offline")] == pytest.approx(np.sum((pred - traj.x[1:]) ** 2), rel=1e-12)
@@ -52,7 +52,7 @@ def test_scores_match_a_direct_recomputation():
     assert mine[("SINDy/NN", "online")] == pytest.approx(np.sum((pred - traj.x[1:]) ** 2), rel=1e-12)
     g = res.goal_scores
     row = g[(g["trajectory"] == traj.name) & (g["strategy"] == "NN") & (g["mode"] == "offline")].iloc[0]
-    nn = GoalTracker("nn", jumps=det.jumps_, jump_size=size).fit(traj).goal_index_
+    nn = GoalTracker("nn", jumps=det.jumps_, jump_std=size).fit(traj).goal_index_
     expected = goal_metrics(traj.t, nn, rec.truth.goal_index).accuracy
     assert row["accuracy"] == pytest.approx(expected, abs=1e-15)
 
