@@ -37,6 +37,13 @@ class PolynomialTerms:
             )
         self.names = names
 
+    @classmethod
+    def trusted(cls, powers: np.ndarray, coef: np.ndarray, names: tuple[str, str]) -> PolynomialTerms:
+        """Terms from an int (J, 2) ``powers`` and a float (J,) ``coef`` already checked (no copy)."""
+        obj = object.__new__(cls)
+        obj.powers, obj.coef, obj.names = powers, coef, names
+        return obj
+
     def __call__(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         out = np.zeros(np.broadcast(x, g).shape)
         for (p, q), c in zip(self.powers, self.coef, strict=True):

@@ -41,6 +41,8 @@ from .trajectory import Trajectory, check_trajectory
 
 __all__ = ["SindyOperator"]
 
+_CONST_POWERS = np.zeros((1, 2), dtype=int)  # a constant term: x^0 g^0
+
 
 class SindyOperator(OperatorModel):
     """SINDy operator model: drift (and optionally the jump terms) as sparse polynomials in x, g.
@@ -176,12 +178,17 @@ class SindyOperator(OperatorModel):
         ``diffusion``, ``jump_rate``, ``jump_var`` (D,) constants (m²/s, 1/s, m²).
         """
         obj = cls(degree=degree)
-        const = np.zeros((1, 2), dtype=int)
+        const = _CONST_POWERS
         names = [(ax, f"g_{ax}") for ax in axes]
-        obj.drift_ = [PolynomialTerms(powers, c, n) for c, n in zip(drift, names, strict=True)]
+        trusted = PolynomialTerms.trusted
+        obj.drift_ = [trusted(powers, c, n) for c, n in zip(drift, names, strict=True)]
         obj.diffusion_terms_, obj.jump_rate_terms_, obj.jump_var_terms_ = (
-            [PolynomialTerms(const, [v], n) for v, n in zip(vals, names, strict=True)]
-            for vals in (np.maximum(diffusion, cls.var_floor), jump_rate, jump_var)
+            [trusted(const, v, n) for v, n in zip(vals.reshape(-1, 1), names, strict=True)]
+            for vals in (
+                np.maximum(diffusion, cls.var_floor),
+                np.asarray(jump_rate, float),
+                np.asarray(jump_var, float),
+            )
         )
         obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
         obj.axes_ = tuple(axes)
