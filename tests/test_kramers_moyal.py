@@ -18,6 +18,7 @@ def km_long(sim):
     return s, KramersMoyal().fit(s.trajectory)
 
 
+@pytest.mark.slow
 def test_whole_record_recovery_on_1e5_samples(km_long):
     """Mixture (default): sigma^2 within 8 %, lambda within 10 %, sigma_b^2 within 12 %."""
     s, km = km_long
@@ -28,6 +29,7 @@ def test_whole_record_recovery_on_1e5_samples(km_long):
     assert rel_err(g.jump_var, p.jump_var).max() < 0.12
 
 
+@pytest.mark.slow
 def test_finite_dt_correction_improves_recovery(sim):
     """Fast reaching (theta = 2.5/s, peak ~1 m/s): raw eq 8-9 is swamped by drift leakage."""
     s = sim("tour", 1, duration=5000.0)
@@ -99,6 +101,7 @@ def test_moments_are_raw_not_divided_by_factorial():
     assert abs(g.diffusion[0] / s2 - 1) < 0.02
 
 
+@pytest.mark.slow
 def test_time_local_estimates_track_a_change_of_parameters(sim):
     a = sim("tour", 5, duration=600.0, theta=1.0, jump_rate=0.1, sync_rate=0.1, diffusion=0.02**2)
     b = sim("tour", 6, duration=600.0, theta=1.0, jump_rate=1.9, sync_rate=0.1, diffusion=0.035**2)

@@ -89,6 +89,7 @@ def small_fit(sim):
 
 
 # ------------------------------------------------------------------ recovery
+@pytest.mark.slow
 def test_recovers_all_five_parameters_of_eq3(law_fit):
     """1200 s drawn from eq 3 with per-goal parameters and non-zero jump means, 3 goals.
 
@@ -115,6 +116,7 @@ def test_recovers_all_five_parameters_of_eq3(law_fit):
     assert m.converged_ and 1 <= m.n_iter_ < 40
 
 
+@pytest.mark.slow
 def test_goal_posteriors_on_eq3_paths(law_fit):
     """Per-step classification: >= 99.5 % of steps (10 seeds: min 99.78 %); the weights are the
     share of steps each goal drives within 0.003 (max 0.0008); posteriors are distributions."""
@@ -128,6 +130,7 @@ def test_goal_posteriors_on_eq3_paths(law_fit):
     assert m.weights_.sum() == pytest.approx(1.0, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_loglik_is_the_protocol_logpdf_mixture(law_fit):
     """``loglik_`` and ``posterior_`` are eq 3 through the public ``logpdf`` (paper form), mixed
     by ``weights_``: agreement to 1e-9 relative (the same density code, another route)."""
@@ -256,6 +259,7 @@ def test_likelihood_gradient_matches_finite_differences():
             assert total[p, a] == pytest.approx(fd, rel=1e-6, abs=1e-6), (p, a)
 
 
+@pytest.mark.slow
 def test_held_out_likelihood_beats_perturbed_parameters(law_fit):
     """On a fresh 300 s path of the same law (true goals given), the fitted model's mean log density
     per step is within 0.003 nats of the true law's (10 seeds: 0.0005 to 0.0016 below, the expected
@@ -543,6 +547,7 @@ def test_long_record_fits_within_a_minute(sim):
     assert rel_err(m.params_["theta"], s.truth.params.theta).max() < 0.05
 
 
+@pytest.mark.slow
 def test_fit_on_a_goal_track_uses_the_given_assignments(law_fit):
     """``fit(traj, goal_track)``: each step belongs to the known goal nearest its track row, no EM.
 

@@ -408,6 +408,7 @@ def test_nll_online_cold_refits_equal_an_offline_fit(sim):
     np.testing.assert_array_equal(last.prediction, ref.predict(traj.x[-1][None], last.goal[None], DT)[0])
 
 
+@pytest.mark.slow
 def test_nll_online_likelihood_is_close_to_a_cold_fit(sim):
     """Warm-started refits, with a cold fit beside them whenever the record doubles: on six 15 s
     two-goal records the last online model's log-likelihood is within 21 nats of a cold

@@ -261,6 +261,7 @@ def test_simulated_futures_have_the_exact_moments(trials):
     assert np.abs(resid.var(axis=0) / var - 1).max() < 0.15
 
 
+@pytest.mark.slow
 def test_propagated_form_is_calibrated_and_paper_form_is_not(trials):
     model, starts, goals, futures = trials
     table = {

@@ -85,6 +85,7 @@ def test_tables_agree_with_the_scores():
         assert needle in text
 
 
+@pytest.mark.slow
 def test_parallel_run_gives_the_same_tables():
     cohort, res = _small_study()
     par = run_study(cohort, n_jobs=2)
@@ -92,6 +93,7 @@ def test_parallel_run_gives_the_same_tables():
     assert par.table1.equals(res.table1)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_tables():
     """A dozen trajectories on a loopback LocalCluster: the tables of the local run, exactly."""
     distributed = pytest.importorskip("dask.distributed")
