@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from ._persist import read_model, require, write_model
-from ._validation import as_array
+from ._persist import file_numbers, read_model, require, write_model
+from ._validation import as_array, check_positions
 from .exceptions import ModelFileError, ValidationError
 from .operator import OperatorModel, Terms
 from .trajectory import nearest_goal_index
@@ -225,11 +225,30 @@ class LinearOperator(OperatorModel):
 
     @classmethod
     def _from_model_dict(cls, model: dict[str, Any], source: str) -> LinearOperator:
+        """The model of a file's ``model`` object, checked: goals null or (K, D) distinct finite
+        positions in the domain, each parameter (K, D) of finite JSON numbers (K = 1 without
+        goals), diffusion, jump rate and jump variance non-negative; else :class:`ModelFileError`."""
+        raw = require(model, "goals", source)
+        goals = None if raw is None else file_numbers(raw, "goals", source, ndim=2)
+        table = {n: file_numbers(require(model, n, source), n, source, ndim=2) for n in PARAM_NAMES}
+        shape = table["theta"].shape
+        want = (1 if goals is None else goals.shape[0], shape[1])
+        for n, a in table.items():
+            if a.shape != want or (goals is not None and goals.shape[1] != want[1]):
+                raise ModelFileError(
+                    f"{source}: field {n!r} has shape {a.shape}; expected {want} (one row per known "
+                    f"goal, one column per axis; goals {None if goals is None else goals.shape})"
+                )
         try:
-            obj = cls({n: require(model, n, source) for n in PARAM_NAMES}, goals=model.get("goals"))
+            if goals is not None:
+                check_positions("goals", goals)
+                same = np.all(goals[:, None] == goals[None], axis=2) & ~np.eye(goals.shape[0], dtype=bool)
+                if np.any(same):
+                    raise ValidationError(f"goals: rows {np.argwhere(same)[0].tolist()} coincide")
+            obj = cls(JumpDiffusionParams(**table), goals=goals)
             obj._state()
         except ValidationError as exc:
-            raise ModelFileError(f"{source}: invalid model parameters ({exc})") from None
+            raise ModelFileError(f"{source}: field {exc}") from None
         return obj
 
     @classmethod

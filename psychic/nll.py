@@ -34,11 +34,11 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ._persist import read_model, require, write_model
+from ._persist import file_int, file_numbers, read_model, require, write_model
 from ._validation import as_array, as_fraction, as_int, as_positive, check_fitted
 from .density import log_mixture
 from .exceptions import InsufficientDataError, ModelFileError, SolverError, ValidationError
-from .linear import PARAM_NAMES, JumpDiffusionParams, LinearOperator
+from .linear import JumpDiffusionParams, LinearOperator
 from .nll_likelihood import Steps, initial_parameters, m_step, param_table
 from .operator import OperatorModel, Terms
 from .trajectory import Trajectory, check_trajectory, nearest_goal_index
@@ -375,17 +375,23 @@ class NLLOperator(OperatorModel):
                 raise ValidationError(f"hyperparameters: expected an object, got {type(hyper).__name__}")
             est = cls(**hyper)
             est._check_params()
-            goals = as_array("goals", require(model, "goals", source), ndim=2)
-            table = {n: as_array(n, require(model, n, source), shape=goals.shape) for n in PARAM_NAMES}
-            weights = as_array("weights", require(model, "weights", source), shape=(goals.shape[0],))
-            if np.any(weights < 0) or abs(float(weights.sum()) - 1.0) > 1e-9:
-                raise ValidationError(f"weights: expected non-negative weights summing to 1, got {weights}")
-            est._set_state(goals, table, weights)
-            est.loglik_ = float(require(model, "loglik", source))
-            est.n_iter_ = int(require(model, "n_iter", source))
-            est.converged_ = bool(require(model, "converged", source))
-        except ModelFileError:
-            raise
-        except (ValidationError, TypeError, ValueError) as exc:
+        except (ValidationError, TypeError) as exc:
             raise ModelFileError(f"{source}: invalid NLL model ({exc})") from None
+        law = LinearOperator._from_model_dict(model, source)
+        goals = law.goals_
+        if goals is None:
+            raise ModelFileError(f"{source}: field 'goals' must list the known goals (K, D), got null")
+        k = goals.shape[0]
+        weights = file_numbers(require(model, "weights", source), "weights", source, shape=(k,))
+        if np.any(weights < 0) or abs(float(weights.sum()) - 1.0) > 1e-9:
+            raise ModelFileError(
+                f"{source}: field 'weights' must be non-negative weights summing to 1, got {weights.tolist()}"
+            )
+        est._set_state(goals, law.table_, weights)
+        est.loglik_ = float(file_numbers(require(model, "loglik", source), "loglik", source, ndim=0))
+        est.n_iter_ = file_int(require(model, "n_iter", source), "n_iter", source, minimum=0)
+        converged = require(model, "converged", source)
+        if not isinstance(converged, bool):
+            raise ModelFileError(f"{source}: field 'converged' must be true or false, got {converged!r}")
+        est.converged_ = converged
         return est

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ._persist import require
+from ._persist import file_numbers, require
 from .exceptions import ModelFileError, ValidationError
 
 __all__ = ["PolynomialTerms", "fit_polynomial"]
@@ -89,14 +89,28 @@ class PolynomialTerms:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str) -> PolynomialTerms:
-        try:
-            return cls(
-                require(d, "powers", source), require(d, "coef", source), tuple(d.get("names", ("x", "g")))
+        """Terms read from a model file, checked: ``powers`` a list of ``[x, g]`` pairs of
+        non-negative integers (1.7 is refused, not truncated), ``coef`` one finite number per
+        term, ``names`` two strings; else a :class:`ModelFileError` naming ``source``."""
+        powers = require(d, "powers", source)
+        if not isinstance(powers, list):
+            raise ModelFileError(f"{source}: field 'powers' must be a list of [x, g] pairs, got {powers!r}")
+        for i, row in enumerate(powers):
+            ok = isinstance(row, list) and len(row) == 2
+            if not ok or any(isinstance(e, bool) or not isinstance(e, int) or e < 0 for e in row):
+                raise ModelFileError(
+                    f"{source}: field 'powers[{i}]' must be a pair of non-negative integer exponents, "
+                    f"got {row!r}"
+                )
+        coef = file_numbers(require(d, "coef", source), "coef", source, ndim=1)
+        if coef.shape[0] != len(powers):
+            raise ModelFileError(
+                f"{source}: field 'coef' has {coef.shape[0]} values for {len(powers)} terms in 'powers'"
             )
-        except (TypeError, ValueError) as exc:
-            if isinstance(exc, ModelFileError):
-                raise
-            raise ModelFileError(f"{source}: malformed polynomial terms ({exc})") from None
+        names = d.get("names", ["x", "g"])
+        if not (isinstance(names, list) and len(names) == 2 and all(isinstance(n, str) for n in names)):
+            raise ModelFileError(f"{source}: field 'names' must be two strings, got {names!r}")
+        return cls(np.asarray(powers, dtype=int).reshape(-1, 2), coef, (names[0], names[1]))
 
 
 def fit_polynomial(
