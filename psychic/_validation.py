@@ -1,10 +1,13 @@
-"""Validation at the API boundary: shapes, finiteness, time axes, options, randomness.
+"""Validation at the API boundary: shapes, finiteness, time axes, options, randomness, the
+estimators' domain and the memory guard.
 
 Inner code trusts what passes through here.
 """
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Iterable
 from numbers import Integral, Real
 from typing import Any
@@ -14,6 +17,21 @@ import numpy as np
 from .exceptions import InsufficientDataError, NotFittedError, ValidationError
 
 RNGLike = int | np.random.Generator | None
+
+#: The domain every estimator and model evaluation accepts. Inside it, every moment the
+#: estimators form (increments to the sixth power per second, their squares and ratios) is a
+#: finite float64; outside it they would overflow, so records beyond it are refused.
+MAX_POSITION_M = 1e6  #: largest |position| or |goal| in metres
+MAX_TIME_S = 1e12  #: largest |time stamp| in seconds (nanosecond stamps are refused)
+MIN_STEP_S = 1e-6  #: shortest time step in seconds
+#: The default memory limit of the large allocations (reachability grids, rollouts): 2 GiB.
+DEFAULT_MAX_MEMORY_BYTES = 2 * 1024**3
+#: Environment variable that replaces the default limit (read at each call, never at import).
+MEMORY_ENV = "PSYCHIC_MAX_MEMORY_BYTES"
+#: The longest rollout accepted by default (1.4 h at 20 Hz); ``max_steps=`` raises it.
+DEFAULT_MAX_STEPS = 100_000
+
+_TEXT_KINDS = {"U": "text", "S": "bytes", "M": "dates", "m": "time deltas", "V": "raw records"}
 
 
 def as_array(
@@ -26,8 +44,21 @@ def as_array(
 ) -> np.ndarray:
     """Convert ``value`` to a float64 array and check its rank, shape and finiteness."""
     try:
-        arr = np.asarray(value, dtype=float)
+        raw = value if isinstance(value, np.ndarray) else np.asarray(value)
+        kind = raw.dtype.kind
+        if kind == "c":
+            raise ValidationError(
+                f"{name}: expected real numbers, got complex values (dtype {raw.dtype}); "
+                "pass the real coordinates (e.g. x.real) if the imaginary part is zero"
+            )
+        if kind in _TEXT_KINDS:
+            raise ValidationError(
+                f"{name}: expected an array of numbers, got {_TEXT_KINDS[kind]} (dtype {raw.dtype})"
+            )
+        arr = np.asarray(raw, dtype=float)
     except (TypeError, ValueError) as exc:
+        if isinstance(exc, ValidationError):
+            raise
         raise ValidationError(
             f"{name}: expected an array of numbers, got {type(value).__name__} ({exc})"
         ) from None
@@ -126,10 +157,12 @@ def as_axis_param(name: str, value: Any, n_axes: int, *, allow_zero: bool = True
 
 
 def check_rng(rng: RNGLike) -> np.random.Generator:
-    """Normalise ``rng`` once: None (fresh entropy), an int seed, or a Generator."""
+    """Normalise ``rng`` once: None (fresh entropy), a non-negative int seed, or a Generator."""
     if isinstance(rng, np.random.Generator):
         return rng
     if rng is None or (isinstance(rng, Integral) and not isinstance(rng, bool)):
+        if rng is not None and rng < 0:
+            raise ValidationError(f"rng: expected a non-negative int seed, got {rng}")
         return np.random.default_rng(rng)
     raise ValidationError(f"rng: expected None, an int seed or a numpy Generator, got {type(rng).__name__}")
 
@@ -137,3 +170,90 @@ def check_rng(rng: RNGLike) -> np.random.Generator:
 def check_fitted(estimator: Any, attribute: str) -> None:
     if not hasattr(estimator, attribute):
         raise NotFittedError(f"{type(estimator).__name__} is not fitted yet; call fit(...) before using it")
+
+
+# ------------------------------------------------------------------ the estimators' domain
+def check_positions(name: str, arr: np.ndarray) -> np.ndarray:
+    """``arr`` (finite, any shape) itself when every |value| is within :data:`MAX_POSITION_M` metres."""
+    if arr.size:
+        peak = np.abs(arr)
+        i = int(np.argmax(peak))
+        if peak.flat[i] > MAX_POSITION_M:
+            where = tuple(int(j) for j in np.unravel_index(i, arr.shape))
+            raise ValidationError(
+                f"{name}: |value| {float(peak.flat[i]):.3g} at index {where} is beyond the domain of "
+                f"{MAX_POSITION_M:g} m (positions and goals are metres; is the record in other units?)"
+            )
+    return arr
+
+
+def check_times(name: str, t: np.ndarray) -> np.ndarray:
+    """A validated time axis ``t`` (strictly increasing) itself when it lies in the domain:
+    |t| <= :data:`MAX_TIME_S` and every step >= :data:`MIN_STEP_S` seconds."""
+    if t.size and max(abs(float(t[0])), abs(float(t[-1]))) > MAX_TIME_S:
+        raise ValidationError(
+            f"{name}: time stamps reach {max(abs(float(t[0])), abs(float(t[-1]))):.3g} s, beyond the "
+            f"domain of {MAX_TIME_S:g} s (times are seconds; are these nanoseconds?)"
+        )
+    if t.size > 1:
+        dt = np.diff(t)
+        i = int(np.argmin(dt))
+        if dt[i] < MIN_STEP_S:
+            raise ValidationError(
+                f"{name}: the step from index {i} to {i + 1} is {float(dt[i]):.3g} s; the estimators "
+                f"need steps of at least {MIN_STEP_S:g} s"
+            )
+    return t
+
+
+def check_domain(name: str, t: np.ndarray, x: np.ndarray, goals: np.ndarray | None = None) -> None:
+    """Refuse a record (validated ``t`` (T,), ``x`` (T, D), ``goals`` (K, D)) outside the domain."""
+    check_times(f"{name}.t", t)
+    check_positions(f"{name}.x", x)
+    if goals is not None:
+        check_positions(f"{name}.goals", goals)
+
+
+def check_sample(name: str, x: Any, t: float, t_prev: float | None) -> np.ndarray:
+    """One streamed position (D,) in the domain, at a time ``t`` (finite, checked by the caller)
+    at least :data:`MIN_STEP_S` after ``t_prev`` (None for the first sample)."""
+    x = check_positions(name, as_array(name, x, ndim=1))
+    if abs(t) > MAX_TIME_S:
+        raise ValidationError(f"t: {t:.3g} s is beyond the domain of {MAX_TIME_S:g} s")
+    if t_prev is not None and t - t_prev < MIN_STEP_S:
+        if t - t_prev > 0:
+            raise ValidationError(
+                f"t: {t!r} comes {t - t_prev:.3g} s after {t_prev!r}; steps must be at least {MIN_STEP_S:g} s"
+            )
+        raise ValidationError(f"t: expected times to increase, got {t} after {t_prev}")
+    return x
+
+
+# ------------------------------------------------------------------------ the memory guard
+def max_memory_bytes(limit: Any = None) -> int:
+    """The memory limit in bytes: ``limit`` if given, else the :data:`MEMORY_ENV` environment
+    variable if set, else :data:`DEFAULT_MAX_MEMORY_BYTES`."""
+    source = "max_memory_bytes"
+    if limit is None:
+        env = os.environ.get(MEMORY_ENV)
+        if env is None:
+            return DEFAULT_MAX_MEMORY_BYTES
+        source = MEMORY_ENV
+        try:
+            limit = int(float(env))
+        except ValueError:
+            raise ValidationError(f"{MEMORY_ENV}: expected a number of bytes, got {env!r}") from None
+    if isinstance(limit, bool) or not isinstance(limit, Real) or not limit > 0 or not math.isfinite(limit):
+        raise ValidationError(f"{source}: expected a positive number of bytes, got {limit!r}")
+    return int(limit)
+
+
+def check_memory(n_bytes: float, what: str, limit: Any = None) -> None:
+    """Refuse, before allocating, a request that needs more than the memory limit."""
+    cap = max_memory_bytes(limit)
+    if n_bytes > cap:
+        raise ValidationError(
+            f"{what}: needs about {n_bytes / 2**30:.3g} GiB, above the memory limit of "
+            f"{cap / 2**30:.3g} GiB; ask for less, or raise the limit with max_memory_bytes= "
+            f"(or the {MEMORY_ENV} environment variable)"
+        )
