@@ -191,9 +191,9 @@ def loads_strict(text: str, source: str, hint: str = "") -> Any:
     try:
         return json.loads(text, parse_constant=_refuse_constant)
     except json.JSONDecodeError as exc:
-        raise ValidationError(f"{source} is not valid JSON{hint}: {exc}") from None
+        raise ValidationError(f"{source}: not valid JSON{hint} ({exc})") from None
     except (ValueError, RecursionError) as exc:
-        raise ValidationError(f"{source} holds {exc}") from None
+        raise ValidationError(f"{source}: holds {exc}") from None
 
 
 # ---------------------------------------------------------------------------- atomic writes

@@ -11,8 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from ._persist import dumps_strict
 from ._validation import as_array, as_time
-from .exceptions import InsufficientDataError, ValidationError
+from .exceptions import InsufficientDataError, PsychicError, RecordingError, ValidationError
+from .trajectory_files import SIDECAR_SCHEMA, FileFields, file_format, read_fields, sidecar_path, write_files
 
 __all__ = [
     "Trajectory",
@@ -21,11 +23,10 @@ __all__ = [
     "load_trajectory",
     "nearest_goal_index",
     "save_trajectory",
+    "sidecar_path",
 ]
 
 _DEFAULT_AXES = ("x", "y", "z")
-_SIDECAR_SCHEMA = "psychic.trajectory-sidecar/1"
-_FORMATS = (".csv", ".parquet", ".npz")
 
 
 def default_axes(n_axes: int) -> tuple[str, ...]:
@@ -172,34 +173,22 @@ def nearest_goal_index(points: np.ndarray, goals: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- I/O
-def _format(path: Path) -> str:
-    suffix = path.suffix.lower()
-    if suffix not in _FORMATS:
-        raise ValidationError(
-            f"path: unsupported file type {suffix!r}; expected one of {', '.join(_FORMATS)}"
-        )
-    return suffix
-
-
-def sidecar_path(path: str | os.PathLike[str]) -> Path:
-    """``traj.csv`` -> ``traj.goals.json`` (goals, name and metadata of a CSV trajectory)."""
-    p = Path(path)
-    return p.with_name(p.stem + ".goals.json")
-
-
-def _header_json(traj: Trajectory) -> dict[str, Any]:
-    return {
-        "schema": _SIDECAR_SCHEMA,
+def _header_json(traj: Trajectory) -> str:
+    """The strict-JSON header (sidecar, Parquet metadata, NPZ member); names a bad ``meta`` value."""
+    meta = dumps_strict(_jsonable(traj.meta), "meta", indent=None)
+    header = {
+        "schema": SIDECAR_SCHEMA,
         "name": traj.name,
         "axes": list(traj.axes or ()),
         "goals": None if traj.goals is None else traj.goals.tolist(),
-        "meta": _jsonable(traj.meta),
+        "meta": json.loads(meta),
     }
+    return dumps_strict(header, "header")
 
 
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {(k if isinstance(k, str) else str(k)): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
@@ -209,39 +198,18 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def _read_header(text: str, source: str) -> dict[str, Any]:
-    try:
-        header = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValidationError(f"{source}: not valid JSON ({exc})") from None
-    if not isinstance(header, dict):
-        raise ValidationError(f"{source}: expected a JSON object, got {type(header).__name__}")
-    return header
-
-
 def save_trajectory(traj: Trajectory, path: str | os.PathLike[str]) -> Path:
-    """Write ``traj`` to ``.csv`` (+ ``<stem>.goals.json`` sidecar), ``.parquet`` or ``.npz``."""
+    """Write ``traj`` to ``.csv`` (+ ``<stem>.goals.json`` sidecar), ``.parquet`` or ``.npz``.
+
+    The header (name, axes, goals, ``meta``) must be strict JSON (``meta`` with NaN, inf or a
+    non-JSON object is a :class:`ValidationError` naming the key, raised before anything is
+    written); the files are written atomically, a CSV and its sidecar both or neither.
+    """
     if not isinstance(traj, Trajectory):
         raise ValidationError(f"traj: expected a Trajectory, got {type(traj).__name__}")
     p = Path(path)
-    fmt = _format(p)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    axes = list(traj.axes or ())
-    if fmt == ".csv":
-        data = np.column_stack([traj.t, traj.x])
-        np.savetxt(p, data, delimiter=",", header=",".join(["t", *axes]), comments="", fmt="%.17g")
-        sidecar_path(p).write_text(json.dumps(_header_json(traj), indent=2))
-    elif fmt == ".parquet":
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        cols = {"t": traj.t, **{a: traj.x[:, i] for i, a in enumerate(axes)}}
-        table = pa.table(cols).replace_schema_metadata({b"psychic": json.dumps(_header_json(traj)).encode()})
-        pq.write_table(table, p)
-    else:
-        goals = np.zeros((0, traj.n_axes)) if traj.goals is None else traj.goals
-        np.savez(p, t=traj.t, x=traj.x, goals=goals, header=np.array(json.dumps(_header_json(traj))))
-    return p
+    file_format(p)
+    return write_files(p, traj.t, traj.x, traj.goals, list(traj.axes or ()), _header_json(traj))
 
 
 def load_trajectory(
@@ -252,80 +220,48 @@ def load_trajectory(
     A CSV needs a header ``t,<axis>,<axis>...``; goals come from the sidecar ``<stem>.goals.json``
     when it exists, or from ``goals`` (which takes precedence). A Rerun recording (``.rrd``)
     gives back the trajectory embedded in it (:func:`psychic.record.read_trajectory_fields`).
+
+    A file that cannot be read, or whose content is not a valid trajectory, raises a
+    :class:`ValidationError` naming the file and what is wrong (a :class:`RecordingError` for a
+    damaged ``.rrd``).
     """
     p = Path(path)
     if p.suffix.lower() == ".rrd":
-        from .record import read_trajectory_fields  # imports rerun, so only for .rrd files
+        f = _read_rrd(p)
+    else:
+        f = read_fields(p)
+    try:
+        traj = Trajectory(
+            f.t, f.x, goals=f.goals if goals is None else None, name=p.stem if f.name is None else f.name,
+            meta=f.meta, axes=f.axes,
+        )  # fmt: skip
+    except ValidationError as exc:
+        raise ValidationError(f"path: {f.source}: {exc}") from None
+    return traj if goals is None else traj.with_goals(goals)
 
-        if not p.exists():
-            raise ValidationError(f"path: no such file {str(p)!r}")
-        f = read_trajectory_fields(p)
-        return Trajectory(f.t, f.x, f.goals if goals is None else goals, f.name, f.meta, f.axes)
-    fmt = _format(p)
+
+def _read_rrd(p: Path) -> FileFields:
+    from .record import read_trajectory_fields  # imports rerun, so only for .rrd files
+
     if not p.exists():
         raise ValidationError(f"path: no such file {str(p)!r}")
-    header: dict[str, Any] = {}
-    if fmt == ".csv":
-        with p.open() as fh:
-            first = fh.readline().strip()
-        names = [c.strip() for c in first.split(",")]
-        if not names or names[0] != "t" or len(names) < 2:
-            raise ValidationError(
-                f"path: {p.name} needs a header row starting with 't' and one column per axis "
-                f"(e.g. 't,x,y,z'); got {first[:60]!r}"
-            )
-        try:
-            data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2)
-        except ValueError as exc:
-            raise ValidationError(f"path: {p.name} has a malformed row ({exc})") from None
-        if data.shape[1] != len(names):
-            raise ValidationError(f"path: {p.name} has {data.shape[1]} columns but {len(names)} header names")
-        t, x, axes = data[:, 0], data[:, 1:], names[1:]
-        side = sidecar_path(p)
-        if side.exists():
-            header = _read_header(side.read_text(), side.name)
-    elif fmt == ".parquet":
-        import pyarrow.parquet as pq
-
-        table = pq.read_table(p)
-        names = table.column_names
-        if not names or names[0] != "t" or len(names) < 2:
-            raise ValidationError(f"path: {p.name} needs columns 't' then one per axis; got {names}")
-        t = table.column("t").to_numpy()
-        axes = names[1:]
-        x = np.column_stack([table.column(a).to_numpy() for a in axes])
-        raw = (table.schema.metadata or {}).get(b"psychic")
-        if raw is not None:
-            header = _read_header(raw.decode(), f"{p.name} metadata")
-    else:
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                missing = {"t", "x"} - set(z.files)
-                if missing:
-                    raise ValidationError(f"path: {p.name} lacks array(s) {sorted(missing)}")
-                t, x = z["t"], z["x"]
-                if "header" in z.files:
-                    header = _read_header(str(z["header"]), f"{p.name} header")
-                elif "goals" in z.files:
-                    header = {"goals": z["goals"].tolist()}
-        except ValueError as exc:
-            if isinstance(exc, ValidationError):
-                raise
-            raise ValidationError(f"path: {p.name} is not a readable NPZ without pickles ({exc})") from None
-        axes = header.get("axes") or None
-    g = goals if goals is not None else header.get("goals")
-    return Trajectory(
-        t,
-        x,
-        goals=g,
-        name=str(header.get("name", p.stem)),
-        meta=header.get("meta") or {},
-        axes=tuple(axes) if axes else None,
-    )
+    if p.is_dir():
+        raise ValidationError(f"path: {str(p)!r} is a directory; give a recording file")
+    try:
+        f = read_trajectory_fields(p)
+    except PsychicError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        raise RecordingError(
+            f"path: cannot read the trajectory in {str(p)!r} ({type(exc).__name__}: {exc})"
+        ) from None
+    return FileFields(f.t, f.x, f.axes, f.goals, f.name, f.meta, p.name)
 
 
 def check_trajectory(traj: object, *, min_samples: int, name: str = "traj") -> Trajectory:
-    """``traj`` itself when it is a :class:`Trajectory` of at least ``min_samples`` samples."""
+    """``traj`` itself when it is a :class:`Trajectory` of at least ``min_samples`` samples inside
+    the estimators' domain: |x| and |goals| <= 1e6 m, |t| <= 1e12 s, steps >= 1e-6 s (there every
+    moment the estimators form, up to increments to the sixth power per second, is finite)."""
     if not isinstance(traj, Trajectory):
         raise ValidationError(
             f"{name}: expected a psychic.Trajectory, got {type(traj).__name__} "
