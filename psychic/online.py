@@ -33,7 +33,7 @@ import numpy as np
 
 from ._ssr import NormalEquations, polynomial_features, polynomial_powers, ssr_normal
 from ._ssr_batch import ssr_normal_many
-from ._validation import as_array, as_choice, as_int, as_positive
+from ._validation import as_array, as_choice, as_fraction, as_int, as_positive, check_sample
 from .belief import Belief
 from .exceptions import ValidationError
 from .goals import DEFAULT_XI, GOAL_MODES, check_xi, goal_label, goal_step, goal_weights
@@ -143,7 +143,7 @@ class OnlineInference:
         self.jump_window_steps = as_int("jump_window_steps", jump_window_steps, minimum=10)
         self.threshold = as_positive("threshold", threshold)
         self.budget_z = as_positive("budget_z", budget_z, allow_zero=True)
-        self.sync_alpha = as_positive("sync_alpha", sync_alpha)
+        self.sync_alpha = as_fraction("sync_alpha", sync_alpha, open_low=True, open_high=True)
         self.sync_z = as_positive("sync_z", sync_z, allow_zero=True)
         self.prior_jump_rate = as_positive("prior_jump_rate", prior_jump_rate, allow_zero=True)
         self.prior_time = as_positive("prior_time", prior_time)
@@ -241,7 +241,7 @@ class OnlineInference:
             raise ValidationError(f"t: expected a time in seconds, got {t!r}") from None
         if not np.isfinite(t):
             raise ValidationError(f"t: expected a finite time, got {t}")
-        x = as_array("x", x, ndim=1)
+        x = check_sample("x", x, t, self._t)  # finite, real, in the domain, a step >= 1 us
         if self._x is None:
             self._start(t, x)
             self._t, self._x = t, x
