@@ -113,25 +113,7 @@ def geometric_summary(
         Columns ``*by``, ``n``, ``geomean``, ``ci_low``, ``ci_high``; one row per observed group,
         sorted by ``by``.
     """
-    import pandas as pd
-    from scipy import stats
-
-    cols = _columns(df, "by", by)
-    level = as_fraction("level", level, open_low=True, open_high=True)
-    z = _response(df, value, log=True)
-    if value in cols or {"n", "geomean", "ci_low", "ci_high"} & set(cols):
-        raise ValidationError(f"by: {cols} must not contain {value!r} or an output column name")
-    if df[cols].isna().to_numpy().any():
-        raise ValidationError(f"by: column(s) {cols} contain missing values")
-    keys = [df[c].reset_index(drop=True) for c in cols] or [np.zeros(len(z))]
-    out = pd.Series(z).groupby(keys, sort=True, observed=True).agg(["size", "mean", "std"])
-    if (out["size"] < 2).any():
-        small = out.index[out["size"] < 2].tolist()
-        raise InsufficientDataError(f"by: every group needs at least 2 rows for a CI, got n=1 for {small}")
-    n, mean = out["size"].to_numpy(), out["mean"].to_numpy()
-    half = stats.t.ppf(0.5 + level / 2, n - 1) * out["std"].to_numpy() / np.sqrt(n)
-    res = out.index.to_frame(index=False).set_axis(cols, axis=1) if cols else pd.DataFrame(index=range(1))
-    res["n"] = n.astype(int)
+    res, mean, half = _t_intervals(df, value, by, level, log=True, centre="geomean")
     with np.errstate(over="ignore"):
         res["geomean"], res["ci_low"], res["ci_high"] = np.exp(mean), np.exp(mean - half), np.exp(mean + half)
     if not np.isfinite(res["ci_high"]).all():
@@ -148,13 +130,23 @@ def mean_summary(
     The interval is ``mean ± t_{(1+level)/2, n-1} · sd / sqrt(n)`` (``sd`` with ``ddof=1``).
     Returns the columns of :func:`geometric_summary` with ``mean`` in place of ``geomean``.
     """
+    res, mean, half = _t_intervals(df, value, by, level, log=False, centre="mean")
+    res["mean"], res["ci_low"], res["ci_high"] = mean, mean - half, mean + half
+    return res
+
+
+def _t_intervals(
+    df: pd.DataFrame, value: str, by: str | Sequence[str], level: float, *, log: bool, centre: str
+) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
+    """Per group of ``by``: the frame of group keys with ``n``, the mean of the (log) response and
+    the half-width of its t interval at ``level``."""
     import pandas as pd
     from scipy import stats
 
     cols = _columns(df, "by", by)
     level = as_fraction("level", level, open_low=True, open_high=True)
-    y = _response(df, value, log=False)
-    if value in cols or {"n", "mean", "ci_low", "ci_high"} & set(cols):
+    y = _response(df, value, log=log)
+    if value in cols or {"n", centre, "ci_low", "ci_high"} & set(cols):
         raise ValidationError(f"by: {cols} must not contain {value!r} or an output column name")
     if df[cols].isna().to_numpy().any():
         raise ValidationError(f"by: column(s) {cols} contain missing values")
@@ -167,8 +159,7 @@ def mean_summary(
     half = stats.t.ppf(0.5 + level / 2, n - 1) * out["std"].to_numpy() / np.sqrt(n)
     res = out.index.to_frame(index=False).set_axis(cols, axis=1) if cols else pd.DataFrame(index=range(1))
     res["n"] = n.astype(int)
-    res["mean"], res["ci_low"], res["ci_high"] = mean, mean - half, mean + half
-    return res
+    return res, mean, half
 
 
 def two_way_anova(
