@@ -22,6 +22,9 @@ RNGLike = int | np.random.Generator | None
 #: estimators form (increments to the sixth power per second, their squares and ratios) is a
 #: finite float64; outside it they would overflow, so records beyond it are refused.
 MAX_POSITION_M = 1e6  #: largest |position| or |goal| in metres
+#: smallest non-zero |position| of a record in metres: below it a value is rounding residue, and
+#: its powers (a SINDy library's features, their squares) underflow
+MIN_POSITION_M = 1e-30
 MAX_TIME_S = 1e12  #: largest |time stamp| in seconds (nanosecond stamps are refused)
 MIN_STEP_S = 1e-6  #: shortest time step in seconds
 #: The default memory limit of the large allocations (reachability grids, rollouts): 2 GiB.
@@ -173,16 +176,25 @@ def check_fitted(estimator: Any, attribute: str) -> None:
 
 
 # ------------------------------------------------------------------ the estimators' domain
-def check_positions(name: str, arr: np.ndarray) -> np.ndarray:
-    """``arr`` (finite, any shape) itself when every |value| is within :data:`MAX_POSITION_M` metres."""
+def check_positions(name: str, arr: np.ndarray, *, record: bool = False) -> np.ndarray:
+    """``arr`` (finite, any shape) itself when every |value| is within :data:`MAX_POSITION_M` metres
+    (and, for a ``record``, is 0 or at least :data:`MIN_POSITION_M`)."""
     if arr.size:
         peak = np.abs(arr)
         i = int(np.argmax(peak))
         if peak.flat[i] > MAX_POSITION_M:
             where = tuple(int(j) for j in np.unravel_index(i, arr.shape))
             raise ValidationError(
-                f"{name}: |value| {float(peak.flat[i]):.3g} at index {where} is beyond the domain of "
+                f"{name}: |value| {float(peak.flat[i]):.7g} at index {where} is beyond the domain of "
                 f"{MAX_POSITION_M:g} m (positions and goals are metres; is the record in other units?)"
+            )
+        tiny = (peak < MIN_POSITION_M) & (peak > 0) if record else None
+        if tiny is not None and tiny.any():
+            i = int(np.argmax(tiny))
+            where = tuple(int(j) for j in np.unravel_index(i, arr.shape))
+            raise ValidationError(
+                f"{name}: |value| {float(peak.flat[i]):.3g} at index {where} is below the resolution of "
+                f"{MIN_POSITION_M:g} m (round such residue to 0)"
             )
     return arr
 
@@ -209,15 +221,15 @@ def check_times(name: str, t: np.ndarray) -> np.ndarray:
 def check_domain(name: str, t: np.ndarray, x: np.ndarray, goals: np.ndarray | None = None) -> None:
     """Refuse a record (validated ``t`` (T,), ``x`` (T, D), ``goals`` (K, D)) outside the domain."""
     check_times(f"{name}.t", t)
-    check_positions(f"{name}.x", x)
+    check_positions(f"{name}.x", x, record=True)
     if goals is not None:
-        check_positions(f"{name}.goals", goals)
+        check_positions(f"{name}.goals", goals, record=True)
 
 
 def check_sample(name: str, x: Any, t: float, t_prev: float | None) -> np.ndarray:
     """One streamed position (D,) in the domain, at a time ``t`` (finite, checked by the caller)
     at least :data:`MIN_STEP_S` after ``t_prev`` (None for the first sample)."""
-    x = check_positions(name, as_array(name, x, ndim=1))
+    x = check_positions(name, as_array(name, x, ndim=1), record=True)
     if abs(t) > MAX_TIME_S:
         raise ValidationError(f"t: {t:.3g} s is beyond the domain of {MAX_TIME_S:g} s")
     if t_prev is not None and t - t_prev < MIN_STEP_S:

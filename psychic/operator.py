@@ -32,7 +32,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ._base import Estimator
-from ._validation import as_array, as_choice, as_int, as_positive, check_fitted, check_rng
+from ._validation import (
+    as_array,
+    as_choice,
+    as_int,
+    as_positive,
+    check_fitted,
+    check_positions,
+    check_rng,
+)
 from .density import log_mixture, mixture_mode, sample_mixture
 from .exceptions import SolverError, ValidationError
 
@@ -111,8 +119,9 @@ class OperatorModel(Estimator):
     def _check_xg(self, x: Any, g: Any, xname: str = "x") -> tuple[np.ndarray, np.ndarray]:
         check_fitted(self, "n_features_in_")
         d = self.n_features_in_
-        x = as_array(xname, x, ndim=(1, 2))
-        g = as_array("g", g, ndim=(1, 2))
+        # Positions and goals within the domain (1e6 m): the terms are then finite for any sane model.
+        x = check_positions(xname, as_array(xname, x, ndim=(1, 2)))
+        g = check_positions("g", as_array("g", g, ndim=(1, 2)))
         x = x.reshape(1, -1) if x.ndim == 1 else x
         g = g.reshape(1, -1) if g.ndim == 1 else g
         if x.shape[1] != d:
@@ -268,7 +277,7 @@ class OperatorModel(Estimator):
     def logpdf_axes(self, x_t: Any, x_s: Any, g: Any, tau: Any, form: str = "paper") -> np.ndarray:
         """Per-axis log density of ``x_t`` (n, D)."""
         tr = self.transition(x_s, g, tau, form)
-        x_t = as_array("x_t", x_t, ndim=(1, 2))
+        x_t = check_positions("x_t", as_array("x_t", x_t, ndim=(1, 2)))
         x_t = x_t.reshape(1, -1) if x_t.ndim == 1 else x_t
         if x_t.shape[1] != tr.mean.shape[1]:
             raise ValidationError(f"x_t: expected {tr.mean.shape[1]} columns, got shape {x_t.shape}")
@@ -297,8 +306,8 @@ class OperatorModel(Estimator):
         d = self.n_features_in_
         n_steps = as_int("n_steps", n_steps, minimum=1)
         dt = as_positive("dt", dt)
-        x0 = as_array("x0", x0, shape=(d,))
-        g = as_array("g", g, ndim=(1, 2))
+        x0 = check_positions("x0", as_array("x0", x0, shape=(d,)))
+        g = check_positions("g", as_array("g", g, ndim=(1, 2)))
         goals = np.broadcast_to(g, (n_steps, d)) if g.ndim == 1 else g
         if goals.shape != (n_steps, d):
             raise ValidationError(f"g: expected shape ({d},) or ({n_steps}, {d}), got {g.shape}")

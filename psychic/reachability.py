@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy.special import logsumexp
 
-from ._validation import as_array, as_choice, as_int, as_positive
+from ._validation import as_array, as_choice, as_int, as_positive, check_positions
 from .density import log_mixture
 from .exceptions import ValidationError
 from .operator import FORMS
@@ -67,10 +67,10 @@ def _check_inputs(
     model: Any, x_s: Any, goals: Any, horizons: Any, grid: Any, form: str, goal_weights: Any
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...], str, np.ndarray]:
     form = as_choice("form", form, FORMS)
-    x_s = as_array("x_s", x_s, ndim=1)
+    x_s = check_positions("x_s", as_array("x_s", x_s, ndim=1))
     d = x_s.shape[0]
     _check_model(model, d, "x_s")
-    goals = as_array("goals", goals, ndim=(1, 2))
+    goals = check_positions("goals", as_array("goals", goals, ndim=(1, 2)))
     goals = goals.reshape(1, -1) if goals.ndim == 1 else goals
     if goals.shape[1] != d or goals.shape[0] == 0:
         raise ValidationError(
@@ -90,7 +90,7 @@ def _check_inputs(
         raise ValidationError(f"grid: expected {d} 1-D arrays (one per axis, D from x_s), got {len(grid)}")
     axes = []
     for n, a in enumerate(grid):
-        a = as_array(f"grid[{n}]", a, ndim=1)
+        a = check_positions(f"grid[{n}]", as_array(f"grid[{n}]", a, ndim=1))
         if a.size == 0 or np.any(np.diff(a) <= 0):
             raise ValidationError(
                 f"grid[{n}]: expected a non-empty, strictly increasing array of coordinates (m)"
@@ -280,13 +280,13 @@ def coverage(
     horizon = as_positive("horizon", horizon)
     grid_points = as_int("grid_points", grid_points, minimum=2)
     span = as_positive("span", span)
-    starts = as_array("starts", starts, ndim=2)
+    starts = check_positions("starts", as_array("starts", starts, ndim=2))
     n, d = starts.shape
     if n == 0:
         raise ValidationError("starts: expected at least one trial (row), got shape (0, D)")
     _check_model(model, d, "starts")
-    futures = as_array("futures", futures, shape=(n, d))
-    goals = as_array("goals", goals, ndim=(2, 3))
+    futures = check_positions("futures", as_array("futures", futures, shape=(n, d)))
+    goals = check_positions("goals", as_array("goals", goals, ndim=(2, 3)))
     goals = goals[:, None, :] if goals.ndim == 2 else goals
     if goals.shape[0] != n or goals.shape[2] != d:
         raise ValidationError(f"goals: expected shape ({n}, {d}) or ({n}, K, {d}), got {goals.shape}")

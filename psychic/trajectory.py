@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ._persist import dumps_strict
-from ._validation import as_array, as_time
+from ._validation import as_array, as_time, check_domain
 from .exceptions import InsufficientDataError, PsychicError, RecordingError, ValidationError
 from .trajectory_files import SIDECAR_SCHEMA, FileFields, file_format, read_fields, sidecar_path, write_files
 
@@ -271,4 +271,5 @@ def check_trajectory(traj: object, *, min_samples: int, name: str = "traj") -> T
         raise InsufficientDataError(
             f"{name}: needs at least {min_samples} samples for this estimate, got {traj.n_samples}"
         )
+    check_domain(name, traj.t, traj.x, traj.goals)
     return traj
