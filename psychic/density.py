@@ -8,9 +8,15 @@ Per axis, with drift ``mu``, diffusion ``sigma**2``, jump rate ``lam`` and Gauss
 Everything here works on the generic *Gaussian-mixture-in-k* form
 ``sum_k Pois(k; n_jumps) N(x; mean + k jump_mean, var + k jump_var)``, which also carries the
 propagated form of :mod:`psychic.operator` (mean and variance integrated along the drift, jumps
-attenuated). Evaluation is in log space (log-sum-exp); the series runs at least to the smallest
-``k`` whose Poisson tail mass is below ``tail`` (1e-12), and on while a term still adds more than
-``tail`` relative to the sum at any evaluated point (the far tails need more jumps).
+attenuated). Evaluation is in log space (log-sum-exp). The series covers the Poisson window
+``[K_lo, K_hi]`` outside of which the prior mass is below ``tail`` (1e-12) on each side
+(:func:`poisson_floor`, :func:`poisson_cutoff`), so a large expected jump count costs about
+``14 sqrt(n_jumps)`` terms, not ``n_jumps``; beyond the window it runs on, point by point, while
+a term still adds more than ``tail`` relative to the sum there (the far tails need more jumps;
+past :data:`MAX_EXTRA_TERMS` more it raises :class:`~psychic.exceptions.SolverError` rather than
+return a truncated value). Above :data:`NORMAL_LIMIT` expected jumps the mixture is replaced by
+its normal limit ``N(mean + n mu_b, var + n (sigma_b² + mu_b²))`` (same mean and variance; its
+skewness is below 1e-3 there).
 
 Equation numbers are those of the paper this package implements: Bowman and Zhang,
 "Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
@@ -18,23 +24,69 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.special import gammaln, pdtrc
+import math
 
-__all__ = ["log_mixture", "mixture_mode", "n_terms", "poisson_cutoff", "sample_mixture"]
+import numpy as np
+from scipy.special import gammaln, ndtri, pdtr, pdtrc
+
+from .exceptions import SolverError
+
+__all__ = [
+    "MAX_EXTRA_TERMS",
+    "NORMAL_LIMIT",
+    "log_mixture",
+    "mixture_mode",
+    "n_terms",
+    "poisson_cutoff",
+    "poisson_floor",
+    "sample_mixture",
+]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+#: Expected jump counts above which the Poisson mixture is evaluated as its normal limit.
+NORMAL_LIMIT = 1e6
+#: Terms the series may add beyond the Poisson window for points far in the jump tail.
+MAX_EXTRA_TERMS = 100_000
+
+
+def _quantile_start(n: float, tail: float, sign: float) -> int:
+    """Cornish-Fisher start for the Poisson quantile at ``tail`` (``sign`` +1 upper, -1 lower)."""
+    z = -float(ndtri(tail))
+    return max(0, math.floor(n + sign * z * math.sqrt(n) + (z * z - 1.0) / 6.0))
 
 
 def poisson_cutoff(n_jumps_max: float, tail: float = 1e-12) -> int:
     """The smallest jump count ``K`` with ``P(k > K) < tail`` for a Poisson mean ``n_jumps_max``.
 
-    The one truncation rule of every Poisson series here (the densities and the jump EM).
+    The one truncation rule of every Poisson series here (the densities and the jump EM). Exact
+    up to :data:`NORMAL_LIMIT` (a quantile start and a step or two); beyond it, the series is not
+    summed and the Cornish-Fisher value is returned.
     """
     if not n_jumps_max > 0:
         return 0
-    k = 0
-    while pdtrc(k, n_jumps_max) >= tail and k < 10_000:
+    if not math.isfinite(n_jumps_max):
+        raise SolverError(f"n_jumps: expected a finite expected jump count, got {n_jumps_max}")
+    k = _quantile_start(n_jumps_max, tail, 1.0)
+    if n_jumps_max > NORMAL_LIMIT:
+        return k + 1
+    k = max(k - 1, 0)
+    while pdtrc(k, n_jumps_max) >= tail:
+        k += 1
+    while k > 0 and pdtrc(k - 1, n_jumps_max) < tail:
+        k -= 1
+    return k
+
+
+def poisson_floor(n_jumps_min: float, tail: float = 1e-12) -> int:
+    """The largest jump count ``K`` with ``P(k < K) < tail``: the series' lower end (0 for small means)."""
+    if not n_jumps_min > 0:
+        return 0
+    k = _quantile_start(n_jumps_min, tail, -1.0)
+    if n_jumps_min > NORMAL_LIMIT:
+        return k
+    while k > 0 and pdtr(k - 1, n_jumps_min) >= tail:
+        k -= 1
+    while pdtr(k, n_jumps_min) < tail:
         k += 1
     return k
 
@@ -51,6 +103,71 @@ def _log_poisson(k: int, n_jumps: np.ndarray, log_nj: np.ndarray) -> np.ndarray:
     return np.where(n_jumps > 0, k * log_nj - n_jumps - gammaln(k + 1.0), -np.inf)
 
 
+def _window(n_jumps: np.ndarray, tail: float) -> tuple[int, int]:
+    """The jump counts ``[K_lo, K_hi]`` every element's Poisson prior needs (mass < tail outside)."""
+    if n_jumps.size == 0:
+        return 0, 0
+    k_hi = poisson_cutoff(float(np.max(n_jumps)), tail)
+    k_lo = poisson_floor(float(np.min(n_jumps)), tail) if np.all(n_jumps > 0) else 0
+    return k_lo, k_hi
+
+
+def _normal_limit(x, mean, var, n_jumps, jump_mean, jump_var) -> np.ndarray:
+    """log N(x; mean + n mu_b, var + n (sigma_b² + mu_b²)): the mixture's limit for many jumps."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        m = mean + n_jumps * jump_mean
+        v = var + n_jumps * (jump_var + jump_mean**2)
+    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(v))):
+        raise SolverError(
+            f"n_jumps: {float(np.max(n_jumps)):.3g} expected jumps make the transition's mean or "
+            "variance overflow; use a shorter horizon or a smaller jump rate"
+        )
+    return -0.5 * (_LOG_2PI + np.log(v) + (x - m) ** 2 / v)
+
+
+def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float) -> np.ndarray:
+    """The Poisson series over its window, extended point by point into the far tails (1-D arrays)."""
+    log_nj = np.log(np.where(n_jumps > 0, n_jumps, 1.0))
+    log_tail = float(np.log(tail)) - 2.0
+
+    def term(k: int, sel: slice | np.ndarray = slice(None)) -> np.ndarray:
+        v = var[sel] + k * jump_var[sel]
+        m = mean[sel] + k * jump_mean[sel]
+        log_w = _log_poisson(k, n_jumps[sel], log_nj[sel])
+        return log_w - 0.5 * (_LOG_2PI + np.log(v) + (x[sel] - m) ** 2 / v)
+
+    k_lo, k_hi = _window(n_jumps, tail)
+    acc = np.full(x.shape, -np.inf)
+    for k in range(k_lo, k_hi + 1):
+        last = term(k)
+        acc = np.logaddexp(acc, last)
+    if not np.any(n_jumps > 0):
+        return acc
+    # Beyond the prior's window, keep adding terms where they are still significant: far from the
+    # mean, more (or fewer) jumps explain a point better, so a cut by prior mass alone would be
+    # wrong in the tails. Each point stops on its own, so a value does not depend on the batch.
+    first = term(k_lo) if k_lo > 0 else None
+    for step, edge, k in ((1, last, k_hi + 1), (-1, first, k_lo - 1)):
+        if edge is None:
+            continue
+        with np.errstate(invalid="ignore"):
+            idx = np.flatnonzero((n_jumps > 0) & (edge - acc > log_tail))
+        extra = 0
+        while idx.size and k >= 0:
+            if extra >= MAX_EXTRA_TERMS:
+                raise SolverError(
+                    f"x: {idx.size} point(s) lie so far in the jump tail that the Poisson series does "
+                    f"not converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
+                )
+            t = term(k, idx)
+            acc[idx] = np.logaddexp(acc[idx], t)
+            with np.errstate(invalid="ignore"):
+                idx = idx[t - acc[idx] > log_tail]
+            k += step
+            extra += 1
+    return acc
+
+
 def log_mixture(
     x: np.ndarray,
     mean: np.ndarray,
@@ -64,50 +181,46 @@ def log_mixture(
     """``log sum_k Pois(k; n_jumps) N(x; mean + k jump_mean, var + k jump_var)``, elementwise.
 
     All arguments broadcast together; ``var`` must be positive. Returns the broadcast shape.
+    Elements with more than :data:`NORMAL_LIMIT` expected jumps get the normal limit.
     """
-    x, mean, var, n_jumps, jump_mean, jump_var = np.broadcast_arrays(
+    args = np.broadcast_arrays(
         *(np.asarray(a, dtype=float) for a in (x, mean, var, n_jumps, jump_mean, jump_var))
     )
-    n_max = float(np.max(n_jumps)) if n_jumps.size else 0.0
-    k_min = n_terms(n_max, tail)
-    log_nj = np.log(np.where(n_jumps > 0, n_jumps, 1.0))
-    log_tail = float(np.log(tail)) - 2.0
-    acc = np.full(x.shape, -np.inf)
-    k = 0
-    # Beyond the prior's tail, keep adding terms while any is still significant where it is
-    # evaluated: far from the mean, many jumps explain a point better than few, so a cut by
-    # prior mass alone would be wrong in the tails (and depend on the rest of the batch).
-    while True:
-        v = var + k * jump_var
-        m = mean + k * jump_mean
-        term = _log_poisson(k, n_jumps, log_nj) - 0.5 * (_LOG_2PI + np.log(v) + (x - m) ** 2 / v)
-        acc = np.logaddexp(acc, term)
-        k += 1
-        if k >= k_min:
-            with np.errstate(invalid="ignore"):
-                significant = np.any(term - acc > log_tail)
-            if not significant or k >= 10_000 or not np.any(n_jumps > 0):
-                break
-    return acc
+    shape = args[0].shape
+    flat = [a.ravel() for a in args]
+    big = flat[3] > NORMAL_LIMIT
+    if not big.any():
+        return _series(*flat, tail).reshape(shape)
+    out = np.empty(big.shape)
+    out[big] = _normal_limit(*(a[big] for a in flat))
+    small = ~big
+    if small.any():
+        out[small] = _series(*(a[small] for a in flat), tail)
+    return out.reshape(shape)
 
 
-def _mixture_derivatives(x, mean, var, n_jumps, jump_mean, jump_var, k_terms):
-    """First and second derivative of the mixture's log density in x (for Newton steps)."""
-    logs, d1, d2 = [], [], []
+def _mixture_derivatives(x, mean, var, n_jumps, jump_mean, jump_var, k_lo, k_hi):
+    """First and second derivative of the mixture's log density in x (for Newton steps), summed
+    over the window with running log-sum-exp weights (memory of one term, any window)."""
     log_nj = np.log(np.where(n_jumps > 0, n_jumps, 1.0))
-    for k in range(k_terms):
-        log_w = _log_poisson(k, n_jumps, log_nj)
+    top = np.full(x.shape, -np.inf)
+    s0, s1, s2 = np.zeros(x.shape), np.zeros(x.shape), np.zeros(x.shape)
+    for k in range(k_lo, k_hi + 1):
         v = var + k * jump_var
         r = (x - (mean + k * jump_mean)) / v
-        logs.append(log_w - 0.5 * (_LOG_2PI + np.log(v)) - 0.5 * r * (x - (mean + k * jump_mean)))
-        d1.append(-r)
-        d2.append(r**2 - 1.0 / v)
-    logs = np.stack(logs)
-    w = np.exp(logs - logs.max(axis=0))
-    w /= w.sum(axis=0)
-    g1 = (w * np.stack(d1)).sum(axis=0)
-    g2 = (w * np.stack(d2)).sum(axis=0) - g1**2
-    return g1, g2
+        log_t = (
+            _log_poisson(k, n_jumps, log_nj)
+            - 0.5 * (_LOG_2PI + np.log(v))
+            - 0.5 * r * (x - (mean + k * jump_mean))
+        )
+        new_top = np.maximum(top, log_t)
+        with np.errstate(invalid="ignore"):
+            scale = np.where(np.isfinite(top), np.exp(top - new_top), 0.0)
+            w = np.where(np.isfinite(log_t), np.exp(log_t - new_top), 0.0)
+        s0, s1, s2 = s0 * scale + w, s1 * scale - w * r, s2 * scale + w * (r**2 - 1.0 / v)
+        top = new_top
+    g1 = s1 / s0
+    return g1, s2 / s0 - g1**2
 
 
 def mixture_mode(
@@ -124,30 +237,39 @@ def mixture_mode(
 
     With ``jump_mean == 0`` every component is centred on ``mean``, so the mode is ``mean``.
     Otherwise the mixture can be skewed or bimodal: a grid over the components' span finds the
-    highest basin and Newton steps on the log density polish it.
+    highest basin and Newton steps on the log density polish it. Above :data:`NORMAL_LIMIT`
+    expected jumps the mode is the normal limit's mean.
     """
     mean, var, n_jumps, jump_mean, jump_var = np.broadcast_arrays(
         *(np.asarray(a, dtype=float) for a in (mean, var, n_jumps, jump_mean, jump_var))
     )
     if not np.any(jump_mean != 0):
         return mean.copy()
-    k_terms = n_terms(float(np.max(n_jumps)), tail)
-    span_hi = np.maximum(mean, mean + (k_terms - 1) * jump_mean)
-    span_lo = np.minimum(mean, mean + (k_terms - 1) * jump_mean)
-    sd = np.sqrt(var + (k_terms - 1) * jump_var)
+    shape = mean.shape
+    mean, var, n_jumps, jump_mean, jump_var = (a.ravel() for a in (mean, var, n_jumps, jump_mean, jump_var))
+    out = mean + np.where(n_jumps > NORMAL_LIMIT, n_jumps, 0.0) * jump_mean
+    small = n_jumps <= NORMAL_LIMIT
+    if not small.any():
+        return out.reshape(shape)
+    mean, var, n_jumps, jump_mean, jump_var = (a[small] for a in (mean, var, n_jumps, jump_mean, jump_var))
+    k_lo, k_hi = _window(n_jumps, tail)
+    ends = (mean + k_lo * jump_mean, mean + k_hi * jump_mean)
+    sd = np.sqrt(var + k_hi * jump_var)
+    lo, hi = np.minimum(*ends) - 3 * sd, np.maximum(*ends) + 3 * sd
     u = np.linspace(0.0, 1.0, grid).reshape((grid,) + (1,) * mean.ndim)
-    xs = (span_lo - 3 * sd) + u * ((span_hi + 3 * sd) - (span_lo - 3 * sd))
+    xs = lo + u * (hi - lo)
     lp = log_mixture(xs, mean, var, n_jumps, jump_mean, jump_var, tail=tail)
     best = np.take_along_axis(xs, lp.argmax(axis=0)[None], axis=0)[0]
     step = (xs[1] - xs[0]) if grid > 1 else sd
     for _ in range(30):
-        g1, g2 = _mixture_derivatives(best, mean, var, n_jumps, jump_mean, jump_var, k_terms)
+        g1, g2 = _mixture_derivatives(best, mean, var, n_jumps, jump_mean, jump_var, k_lo, k_hi)
         newton = np.where(g2 < 0, -g1 / np.where(g2 < 0, g2, -1.0), 0.0)
         newton = np.clip(newton, -step, step)  # stay in the grid cell's basin
         best = best + newton
         if np.all(np.abs(newton) < 1e-12 * (1.0 + np.abs(best))):
             break
-    return best
+    out[small] = best
+    return out.reshape(shape)
 
 
 def sample_mixture(
@@ -158,9 +280,15 @@ def sample_mixture(
     jump_mean: np.ndarray,
     jump_var: np.ndarray,
 ) -> np.ndarray:
-    """One draw per element: ``k ~ Pois(n_jumps)``, then ``N(mean + k jump_mean, var + k jump_var)``."""
+    """One draw per element: ``k ~ Pois(n_jumps)``, then ``N(mean + k jump_mean, var + k jump_var)``
+    (above :data:`NORMAL_LIMIT` expected jumps, a draw of the normal limit)."""
     mean, var, n_jumps, jump_mean, jump_var = np.broadcast_arrays(
         *(np.asarray(a, dtype=float) for a in (mean, var, n_jumps, jump_mean, jump_var))
     )
-    k = rng.poisson(np.maximum(n_jumps, 0.0))
-    return mean + k * jump_mean + np.sqrt(var + k * jump_var) * rng.standard_normal(mean.shape)
+    big = n_jumps > NORMAL_LIMIT
+    k = rng.poisson(np.where(big, 0.0, np.maximum(n_jumps, 0.0)))
+    m = mean + np.where(big, n_jumps, k) * jump_mean
+    v = var + np.where(big, n_jumps * (jump_var + jump_mean**2), k * jump_var)
+    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(v))):
+        raise SolverError("n_jumps: the expected jumps make the transition's mean or variance overflow")
+    return m + np.sqrt(v) * rng.standard_normal(mean.shape)

@@ -33,6 +33,7 @@ import numpy as np
 
 from ._base import Estimator
 from ._validation import (
+    MAX_TIME_S,
     as_array,
     as_choice,
     as_int,
@@ -88,6 +89,15 @@ def _phi1(z: np.ndarray) -> np.ndarray:
     small = np.abs(z) < 1e-6
     zs = np.where(small, 1.0, z)
     return np.where(small, 1.0 + z / 2.0 + z**2 / 6.0, np.expm1(zs) / zs)
+
+
+def _flow(j: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """``h phi1(j h) = (exp(j h) - 1) / j``: the integral of the linearised flow over ``h`` seconds,
+    formed without ``h`` times a vanishing ``phi1`` (which would lose a mean-reverting operator's
+    finite limit ``-1 / j`` at long horizons)."""
+    z = j * h
+    small = np.abs(z) < 1e-6
+    return np.where(small, h * (1.0 + z / 2.0 + z**2 / 6.0), np.expm1(z) / np.where(small, 1.0, j))
 
 
 class OperatorModel(Estimator):
@@ -227,52 +237,67 @@ class OperatorModel(Estimator):
         form = as_choice("form", form, FORMS)
         x_s, g = self._check_xg(x_s, g, "x_s")
         tau = as_array("tau", tau, ndim=(0, 1))
-        if np.any(tau <= 0):
-            raise ValidationError(f"tau: expected positive horizons in seconds, got min {float(tau.min())}")
+        if np.any(tau <= 0) or np.any(tau > MAX_TIME_S):
+            raise ValidationError(
+                f"tau: expected positive horizons of at most {MAX_TIME_S:g} s, got {float(tau.min())} "
+                f"to {float(tau.max())}"
+            )
         if tau.ndim == 1 and tau.shape[0] not in (1, x_s.shape[0]):
             raise ValidationError(
                 f"tau: expected a scalar or one horizon per row ({x_s.shape[0]}), got {tau.shape[0]} values"
             )
         tau = np.broadcast_to(tau.reshape(-1, 1) if tau.ndim == 1 else tau, (x_s.shape[0], 1)).astype(float)
-        mu, s2, lam, jv, jm = self._terms(x_s, g)
-        n_jumps = lam * tau
-        if form == "paper":
-            return Transition(x_s + mu * tau, np.maximum(s2 * tau, self.var_floor), n_jumps, jm, jv)
+        # Overflow is detected once, at the end (_checked), for both forms: never a silent inf.
+        with np.errstate(over="ignore", invalid="ignore"):
+            mu, s2, lam, jv, jm = self._terms(x_s, g)
+            n_jumps = lam * tau
+            if form == "paper":
+                tr = Transition(x_s + mu * tau, np.maximum(s2 * tau, self.var_floor), n_jumps, jm, jv)
+                return self._checked(tr, tau, "paper")
         n_sub = 1 if self.linear_drift else as_int("n_sub", n_sub, minimum=1)
         h = tau / n_sub
         m = x_s.copy()
         v = np.zeros_like(x_s)
         lengths = []  # log flow of each sub-step, carried backwards below for the jumps
-        for _ in range(n_sub):
-            mu_j, s2_j = self._terms(m, g)[:2]
-            j = self._drift_slope(m, g)
-            jh = j * h
-            with np.errstate(over="ignore", invalid="ignore"):
-                v = np.exp(2 * jh) * v + s2_j * h * _phi1(2 * jh)
-                m = m + mu_j * h * _phi1(jh)
-            lengths.append(jh)
-        # Jumps arrive uniformly in [0, tau]: a jump in step j is carried by the flow of the
-        # remaining steps. a1 = mean flow, a2 = mean squared flow.
-        a1 = np.zeros_like(x_s)
-        a2 = np.zeros_like(x_s)
-        after = np.zeros_like(x_s)  # log flow from the end of step j to tau
         with np.errstate(over="ignore", invalid="ignore"):
+            for _ in range(n_sub):
+                mu_j, s2_j = self._terms(m, g)[:2]
+                j = self._drift_slope(m, g)
+                jh = j * h
+                v = np.exp(2 * jh) * v + s2_j * _flow(2 * j, h)
+                m = m + mu_j * _flow(j, h)
+                lengths.append(jh)
+            # Jumps arrive uniformly in [0, tau]: a jump in step j is carried by the flow of the
+            # remaining steps. a1 = mean flow, a2 = mean squared flow.
+            a1 = np.zeros_like(x_s)
+            a2 = np.zeros_like(x_s)
+            after = np.zeros_like(x_s)  # log flow from the end of step j to tau
             for j in reversed(range(n_sub)):
                 jh = lengths[j]
                 a1 += np.exp(after) * _phi1(jh)
                 a2 += np.exp(2 * after) * _phi1(2 * jh)
                 after = after + jh
-        a1 /= n_sub
-        a2 /= n_sub
-        with np.errstate(over="ignore", invalid="ignore"):
+            a1 /= n_sub
+            a2 /= n_sub
             jump_var = np.maximum((jv + jm**2) * a2 - jm**2 * a1**2, 0.0)
-        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(v)) and np.all(np.isfinite(jump_var))):
+            tr = Transition(m, np.maximum(v, self.var_floor), n_jumps, jm * a1, jump_var)
+        return self._checked(tr, tau, "propagated")
+
+    @staticmethod
+    def _checked(tr: Transition, tau: np.ndarray, form: str) -> Transition:
+        """``tr`` when every moment is finite; else the :class:`SolverError` that says why."""
+        if all(np.all(np.isfinite(v)) for v in tr):
+            return tr
+        if form == "propagated":
             raise SolverError(
                 f"tau: the model's drift diverges within {float(np.max(tau)):g} s (a locally repelling "
                 "fit); the propagated moments overflow. Use form='paper', a shorter horizon, or a "
                 "lower-degree drift library"
             )
-        return Transition(m, np.maximum(v, self.var_floor), n_jumps, jm * a1, jump_var)
+        raise SolverError(
+            f"tau: over {float(np.max(tau)):g} s the held drift, diffusion or jump rate of eq 3 overflow "
+            "(the transition's mean, variance or expected jumps are not finite); use a shorter horizon"
+        )
 
     def logpdf_axes(self, x_t: Any, x_s: Any, g: Any, tau: Any, form: str = "paper") -> np.ndarray:
         """Per-axis log density of ``x_t`` (n, D)."""
