@@ -33,12 +33,14 @@ import numpy as np
 
 from ._base import Estimator
 from ._validation import (
+    DEFAULT_MAX_STEPS,
     MAX_TIME_S,
     as_array,
     as_choice,
     as_int,
     as_positive,
     check_fitted,
+    check_memory,
     check_positions,
     check_rng,
 )
@@ -320,17 +322,41 @@ class OperatorModel(Estimator):
         """One draw (n, D) from the transition density."""
         return sample_mixture(check_rng(rng), *self.transition(x_s, g, tau, form))
 
-    def rollout(self, x0: Any, g: Any, n_steps: int, dt: float) -> Rollout:
+    def rollout(
+        self,
+        x0: Any,
+        g: Any,
+        n_steps: int,
+        dt: float,
+        *,
+        max_steps: int | None = None,
+        max_memory_bytes: int | None = None,
+    ) -> Rollout:
         """Mean and variance of the hand position over ``n_steps`` steps of ``dt`` seconds.
 
         ``g`` is one goal (D,) or a goal per step (n_steps, D). The moments include the jumps:
         ``dm = (mu + lambda mu_b) dt``, ``dv = (2 mu' v + sigma² + lambda (sigma_b² + mu_b²)) dt``,
         integrated exactly for a locally linear drift.
+
+        The rollout is a loop over steps: more than ``max_steps`` (default 100,000, 1.4 h at
+        20 Hz) or more memory than ``max_memory_bytes`` (default 2 GiB, or the
+        ``PSYCHIC_MAX_MEMORY_BYTES`` environment variable) is refused before it starts, and so
+        is a horizon ``n_steps * dt`` beyond 1e12 s.
         """
         check_fitted(self, "n_features_in_")
         d = self.n_features_in_
         n_steps = as_int("n_steps", n_steps, minimum=1)
+        cap = DEFAULT_MAX_STEPS if max_steps is None else as_int("max_steps", max_steps, minimum=1)
+        if n_steps > cap:
+            raise ValidationError(
+                f"n_steps: {n_steps} steps is above the limit of {cap} (one model evaluation each); "
+                "pass max_steps= to allow more"
+            )
+        check_memory(8.0 * (n_steps + 1) * d * 4, f"rollout of {n_steps} steps", max_memory_bytes)
         dt = as_positive("dt", dt)
+        if n_steps * dt > MAX_TIME_S:
+            horizon = n_steps * dt
+            raise ValidationError(f"dt: the horizon n_steps * dt = {horizon:g} s is over {MAX_TIME_S:g} s")
         x0 = check_positions("x0", as_array("x0", x0, shape=(d,)))
         g = check_positions("g", as_array("g", g, ndim=(1, 2)))
         goals = np.broadcast_to(g, (n_steps, d)) if g.ndim == 1 else g
@@ -341,9 +367,9 @@ class OperatorModel(Estimator):
         mean[0], var[0] = x0, 0.0
         for i in range(n_steps):
             m, gi = mean[i : i + 1], goals[i : i + 1]
-            mu, s2, lam, jv, jm = self._terms(m, gi)
-            jh = self._drift_slope(m, gi) * dt
-            with np.errstate(over="ignore", invalid="ignore"):
+            with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported after the loop
+                mu, s2, lam, jv, jm = self._terms(m, gi)
+                jh = self._drift_slope(m, gi) * dt
                 mean[i + 1] = (m + (mu + lam * jm) * dt * _phi1(jh))[0]
                 var[i + 1] = (
                     np.exp(2 * jh) * var[i : i + 1] + (s2 + lam * (jv + jm**2)) * dt * _phi1(2 * jh)

@@ -25,13 +25,14 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.special import logsumexp
 
-from ._validation import as_array, as_choice, as_int, as_positive, check_positions
+from ._validation import as_array, as_choice, as_int, as_positive, check_memory, check_positions
 from .density import log_mixture
 from .exceptions import ValidationError
 from .operator import FORMS
@@ -109,6 +110,10 @@ def _check_inputs(
     return x_s, goals, h, tuple(axes), form, log_w
 
 
+def _grid_label(axes: tuple[np.ndarray, ...], h: np.ndarray) -> str:
+    return f"grid: {' x '.join(str(a.size) for a in axes)} points at {h.size} horizon(s)"
+
+
 def _finish(
     logp: np.ndarray, per: np.ndarray | None, axes: tuple[np.ndarray, ...], h: np.ndarray, form: str
 ) -> ReachSet:
@@ -158,6 +163,7 @@ def reachability(
     *,
     goal_weights: Any = None,
     keep_per_horizon: bool = True,
+    max_memory_bytes: int | None = None,
 ) -> ReachSet:
     """Probabilistic reachability set on a grid (eq 14), by the separable fast path.
 
@@ -186,12 +192,19 @@ def reachability(
         factor is a proper mixture density; equal weights give the default minus D log K.
     keep_per_horizon : bool
         Store ``logp_per_horizon`` (H × prod N_n floats); False keeps only the running maximum.
+    max_memory_bytes : int, optional
+        The grid's arrays (about ``(H + 3) prod N_n`` floats with ``keep_per_horizon``, 3 without)
+        are estimated first and refused above this limit: by default 2 GiB, or the
+        ``PSYCHIC_MAX_MEMORY_BYTES`` environment variable.
 
     Returns
     -------
     ReachSet
     """
     x_s, goals, h, axes, form, log_w = _check_inputs(model, x_s, goals, horizons, grid, form, goal_weights)
+    n_voxels = math.prod(a.size for a in axes)
+    arrays = (h.size if keep_per_horizon else 0) + 3  # per horizon, the maximum, a buffer, a partial sum
+    check_memory(8.0 * arrays * n_voxels, _grid_label(axes, h), max_memory_bytes)
     transitions = [model.transition(x_s, goals, float(tau), form) for tau in h]
     return _reach_fast(transitions, axes, h, form, log_w, keep_per_horizon)
 
@@ -207,6 +220,7 @@ def reachability_naive(
     goal_weights: Any = None,
     keep_per_horizon: bool = True,
     chunk: int = 4096,
+    max_memory_bytes: int | None = None,
 ) -> ReachSet:
     """Per-voxel reference for :func:`reachability` (eq 14 evaluated directly; slow).
 
@@ -216,6 +230,9 @@ def reachability_naive(
     """
     x_s, goals, h, axes, form, log_w = _check_inputs(model, x_s, goals, horizons, grid, form, goal_weights)
     chunk = as_int("chunk", chunk, minimum=1)
+    n_voxels = math.prod(a.size for a in axes)
+    per_chunk = min(chunk, n_voxels) * goals.shape[0] * len(axes) * 12  # log_mixture's temporaries
+    check_memory(8.0 * ((h.size + 1) * n_voxels + per_chunk), _grid_label(axes, h), max_memory_bytes)
     shape = tuple(a.size for a in axes)
     size = int(np.prod(shape))
     per = np.empty((h.size, size))
@@ -242,6 +259,7 @@ def coverage(
     grid_points: int = 40,
     *,
     span: float = 5.0,
+    max_memory_bytes: int | None = None,
 ) -> Coverage:
     """Calibration of the ``level`` credible region at one horizon over n trials.
 
@@ -269,6 +287,8 @@ def coverage(
         Grid points per axis (>= 2).
     span : float
         Half-width of the grid in transition standard deviations.
+    max_memory_bytes : int, optional
+        Memory limit of each trial's grid (as :func:`reachability`).
 
     Returns
     -------
@@ -290,6 +310,7 @@ def coverage(
     goals = goals[:, None, :] if goals.ndim == 2 else goals
     if goals.shape[0] != n or goals.shape[2] != d:
         raise ValidationError(f"goals: expected shape ({n}, {d}) or ({n}, K, {d}), got {goals.shape}")
+    check_memory(8.0 * 6 * grid_points**d, f"coverage grids of {grid_points}^{d} points", max_memory_bytes)
     inside = np.zeros(n, dtype=bool)
     for i in range(n):
         tr = model.transition(starts[i], goals[i], horizon, form)
