@@ -31,6 +31,7 @@ estimator is built inside the worker.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from functools import partial
 from typing import Any
 
@@ -96,6 +97,11 @@ def make_cohort(
 
 # --------------------------------------------------------------------------- driver
 def _items(trajectories: Any) -> list[Simulated]:
+    if isinstance(trajectories, (str, bytes, Simulated)) or not isinstance(trajectories, Iterable):
+        raise ValidationError(
+            f"trajectories: expected a sequence of Simulated records (make_cohort(n)), got "
+            f"{type(trajectories).__name__}"
+        )
     items = list(trajectories)
     if len(items) < 2:
         raise ValidationError(f"trajectories: a study needs at least 2 records, got {len(items)}")
@@ -147,6 +153,9 @@ def run_study(
 
     items = _items(trajectories)
     n_jobs = as_int("n_jobs", n_jobs, minimum=1)
+    table2_records = as_int("table2_records", table2_records, minimum=2)
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise ValidationError(f"scheduler: expected an address like 'tcp://host:8786', got {scheduler!r}")
     cfg = StudyConfig(
         online=bool(online), nll_refit_every=as_int("nll_refit_every", nll_refit_every, minimum=1)
     )
