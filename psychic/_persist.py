@@ -67,13 +67,17 @@ def read_model(path: str | os.PathLike[str], kinds: tuple[str, ...]) -> tuple[st
     if p.is_dir():
         raise ModelFileError(f"path: {str(p)!r} is a directory, not a model file")
     try:
-        doc = loads_strict(p.read_text(encoding="utf-8"), p.name, " (truncated or not a model file?)")
+        doc = json.loads(p.read_text(encoding="utf-8"), parse_constant=_refuse_constant)
     except UnicodeDecodeError:
         raise ModelFileError(f"path: {p.name} is not a text JSON model file") from None
     except OSError as exc:
         raise ModelFileError(f"path: cannot read {str(p)!r} ({exc.strerror or exc})") from None
-    except ValidationError as exc:
-        raise ModelFileError(f"path: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(
+            f"path: {p.name} is not valid JSON (truncated or not a model file?): {exc}"
+        ) from None
+    except (ValueError, RecursionError) as exc:
+        raise ModelFileError(f"path: {p.name} holds {exc}") from None
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise ModelFileError(f"path: {p.name} is not a Psychic operator model (schema {SCHEMA!r} expected)")
     version = doc.get("schema_version")
@@ -185,13 +189,12 @@ def _refuse_constant(token: str) -> Any:
     raise ValueError(f"the non-standard JSON token {token!r} (NaN and Infinity are not JSON)")
 
 
-def loads_strict(text: str, source: str, hint: str = "") -> Any:
-    """``json.loads`` refusing NaN and Infinity tokens; a :class:`ValidationError` names ``source``
-    (``hint`` follows the message of text that is not JSON at all)."""
+def loads_strict(text: str, source: str) -> Any:
+    """``json.loads`` refusing NaN and Infinity tokens; a :class:`ValidationError` names ``source``."""
     try:
         return json.loads(text, parse_constant=_refuse_constant)
     except json.JSONDecodeError as exc:
-        raise ValidationError(f"{source}: not valid JSON{hint} ({exc})") from None
+        raise ValidationError(f"{source}: not valid JSON ({exc})") from None
     except (ValueError, RecursionError) as exc:
         raise ValidationError(f"{source}: holds {exc}") from None
 

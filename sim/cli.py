@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from psychic.cli_args import int_at_least, output_path
 from psychic.exceptions import PsychicError
 
 from .controllers import CONTROLLER_NAMES
@@ -119,6 +120,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from .recording import episode_summary, write_recording
     from .scenes import make_scene
 
+    output_path(args.out, "--out", directory=True)  # before the episodes run, not after
     start = time.perf_counter()
     scene = make_scene(args.scene)
     print(
@@ -158,6 +160,8 @@ def cmd_review(args: argparse.Namespace) -> int:
     for p in paths:
         if not p.exists():
             raise PsychicError(f"path: no such file {str(p)!r}")
+        if not p.is_file():
+            raise PsychicError(f"path: {str(p)!r} is not a file; give recordings (.rrd)")
         contents = read_recording(p)
         summary = read_summary(p)
         summaries.append(summary)
@@ -179,9 +183,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    if args.jobs < 1:
-        raise PsychicError(f"--jobs: expected a positive number of workers, got {args.jobs}")
-    out = Path(args.out)
+    out = output_path(args.out, "--out", directory=True)  # before the episodes run, not after
     result = run_experiment(
         controllers,
         scenarios,
@@ -203,7 +205,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     """Add ``demo``, ``experiment`` and ``review`` to the ``psychic`` command's subparsers."""
     p = sub.add_parser("demo", help="assisted teleoperation in MuJoCo beside direct teleoperation, recorded")
-    p.add_argument("--seed", type=int, default=7, help="episode seed (operator, noise, jumps)")
+    p.add_argument("--seed", type=int_at_least(0), default=7, help="episode seed (operator, noise, jumps)")
     p.add_argument("--scene", choices=SCENE_NAMES, default="change-of-mind")
     p.add_argument("--out", default="runs", help="directory for the .rrd recordings")
     p.add_argument(
@@ -217,12 +219,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--controllers", default=",".join(CONTROLLER_NAMES), help="comma-separated controllers")
     p.add_argument("--scenarios", default=",".join(SCENE_NAMES), help="comma-separated scenes")
-    p.add_argument("--episodes", type=int, default=50, help="episodes per scenario and controller")
+    p.add_argument("--episodes", type=int_at_least(2), default=50, help="episodes per scene and controller")
     p.add_argument("--operator", choices=OPERATOR_KINDS, default="jdd", help="simulated operator kind")
     p.add_argument("--out", default="exp", help="output directory")
-    p.add_argument("--jobs", type=int, default=2, help="parallel workers (joblib processes)")
+    p.add_argument("--jobs", type=int_at_least(1), default=2, help="parallel workers (joblib processes)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786) to run on")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="first episode seed")
     p.add_argument("--record", action="store_true", help="also write one .rrd per episode to OUT/recordings")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_experiment)
