@@ -31,6 +31,13 @@ with exact step alignment (no tolerance), summed over all records of a configura
 0..N-1) and all three axes, and precision, recall and F1 are computed once from the pooled sums
 (micro-averaging; not a mean of per-record F1). The synchronous scores pool over steps and records.
 
+Abrupt goal switches: the same records with ``onset_s=0`` (the drift switches on at full strength
+at the record start and at the pick-to-place switch, as the paper's SDE with a piecewise-constant
+goal), jumps of 5 step stds, theta 2, 3 and 4 /s. Flags in the first two steps after a switch (the
+record start included) are not scored either way: those steps agree with neither side's drift.
+Ours beside ``JumpDetector(side_z=0)``, the same detector without the one-sided test (a centred
+detrend only), in the same run.
+
 Run from the repository root: ``python benchmarks/jumps.py`` (``--smoke`` for a few-second check).
 """
 
@@ -106,7 +113,7 @@ class Row:
     t_base_a: float = 0.0
 
 
-def simulate(seed: int, k: float, theta: float) -> psychic.Simulated:
+def simulate(seed: int, k: float, theta: float, onset_s: float = 0.2) -> psychic.Simulated:
     return psychic.simulate_operator(
         "two-goal",
         rng=seed,
@@ -117,7 +124,50 @@ def simulate(seed: int, k: float, theta: float) -> psychic.Simulated:
         theta=theta,
         diffusion=SIGMA**2,
         sync_rate=SYNC_RATE,
+        onset_s=onset_s,
     )
+
+
+def scored_steps(truth: psychic.GroundTruth, n_steps: int = 2) -> np.ndarray:
+    """(T-1,) bool: steps outside the first ``n_steps`` after the record start and each switch."""
+    keep = np.ones(truth.goal_index.shape[0] - 1, dtype=bool)
+    for i in np.concatenate([[0], np.flatnonzero(np.diff(truth.goal_index)) + 1]):
+        keep[i : i + n_steps] = False
+    return keep
+
+
+def abrupt_table(thetas: Sequence[float], seeds: Sequence[int], k: float = 5.0) -> list[tuple]:
+    """Rows (theta, ours P/R/F1, centred-only P/R/F1, flags after a switch) with onset_s = 0."""
+    rows = []
+    for theta in thetas:
+        ours, centred = Counts(), Counts()
+        late = [0, 0]  # flags 2-6 steps after a switch that are not jumps: ours, centred-only
+        for seed in seeds:
+            sim = simulate(seed, k, theta, onset_s=0.0)
+            keep = scored_steps(sim.truth)
+            starts = np.concatenate([[0], np.flatnonzero(np.diff(sim.truth.goal_index)) + 1])
+            near = np.zeros_like(keep)
+            for i in starts:
+                near[i + 2 : i + 7] = True
+            for j, det in enumerate((psychic.JumpDetector(), psychic.JumpDetector(side_z=0.0))):
+                flags = det.fit(sim.trajectory).jumps_
+                (ours if j == 0 else centred).add(flags[keep], sim.truth.jumps[keep])
+                late[j] += int(np.sum(flags[near] & ~sim.truth.jumps[near]))
+        rows.append((theta, ours.prf(), centred.prf(), late))
+    return rows
+
+
+def print_abrupt(rows: Sequence[tuple], n_seeds: int) -> None:
+    print(
+        f"Abrupt goal switches (onset_s=0), k=5, seeds 0..{n_seeds - 1}; the first two steps after each "
+        "switch and the record start not scored"
+    )
+    head = f"{'theta':>5} | {'ours P     R     F1':^19} | {'side_z=0 P  R     F1':^20}"
+    print(head + " | false flags 2-6 steps after")
+    for theta, ours, centred, late in rows:
+        cells = " ".join(f"{v:5.3f}" for v in ours), " ".join(f"{v:5.3f}" for v in centred)
+        print(f"{theta:>5g} | {cells[0]:^19} | {cells[1]:^20} | ours {late[0]:>3d}, side_z=0 {late[1]:>3d}")
+    print()
 
 
 def run_config(k: float, theta: float, seeds: Sequence[int], base_reps: int = 20) -> Row:
@@ -200,6 +250,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     print_table(f"theta={THETA:g}/s", rows)
     hard = [run_config(k, HARD_THETA, seeds) for k in HARD_KS]
     print_table(f"Harder: theta={HARD_THETA:g}/s (faster reaches)", hard)
+    print_abrupt(abrupt_table((4.0,) if args.smoke else (2.0, 3.0, 4.0), seeds), n_seeds)
     print_timing([*rows, *hard])
     print(f"Total benchmark time: {time.perf_counter() - t_start:.1f} s")
 

@@ -16,10 +16,15 @@ How a step is flagged on an axis:
    its posterior jump probability under the fitted jump-diffusion law exceeds
    ``min_posterior``. The budget bounds false alarms where the noise is heavier-tailed than
    Gaussian; the threshold bounds them where it is not.
+4. A jump changes both sides of its step, a drift kink (a goal switched on abruptly, a
+   hesitation) only one: a candidate must also stand ``side_z`` robust standard deviations out
+   against the mean velocity of the ``side_steps`` steps before it and of those after it
+   (:mod:`psychic.jump_sides`), so the approach after an abrupt switch is not flagged.
 
 Synchronous (all-axes) jumps are steps flagged on every axis, or steps whose joint ECOD score
 is in the window's budget and whose residuals are jointly significant (chi-square on D dof at
-``sync_alpha``) with every axis at least ``sync_z`` standard deviations out.
+``sync_alpha``) with every axis at least ``sync_z`` standard deviations out (and past the side
+test).
 
 The Q-ratio ``Q(tau) = M6(tau) / (5 M4(tau))`` of detrended increments over lags ``tau`` (1 to
 5 steps by default): flat (log-log slope near 0) when jumps dominate, growing like
@@ -35,13 +40,14 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import chdtri
+from scipy.special import chdtri, ndtr
 
 from ._base import Estimator
 from ._ecod import ecod_window_scores
 from ._mixture import jump_posterior
 from ._validation import as_fraction, as_int, as_positive, check_fitted
 from .exceptions import ValidationError
+from .jump_sides import robust_z, side_residuals, side_support
 from .kramers_moyal import KramersMoyal
 from .trajectory import Trajectory, check_trajectory
 
@@ -121,6 +127,12 @@ class JumpDetector(Estimator):
         Significance of the joint (all-axes) test for synchronous jumps.
     sync_z : float
         A synchronous jump must move every axis at least this many standard deviations.
+    side_steps : int
+        Steps on each side whose mean velocity is that side's drift (kinks against jumps).
+    side_z : float
+        A jump must stand at least this many robust standard deviations out against the drift
+        on each side of it, with the same sign: a drift kink (an abrupt goal switch or
+        hesitation) is explained by one side and is not a jump. 0 turns the test off.
     km : KramersMoyal, optional
         The estimator (its parameters) for detrending and the jump model; a default one if None.
         It is cloned and fitted on the record; the fitted copy is ``km_``.
@@ -146,6 +158,8 @@ class JumpDetector(Estimator):
         budget_z: float = 3.0,
         sync_alpha: float = 1e-3,
         sync_z: float = 2.0,
+        side_steps: int = 2,
+        side_z: float = 0.75,
         km: KramersMoyal | None = None,
     ) -> None:
         self.window_steps = window_steps
@@ -154,6 +168,8 @@ class JumpDetector(Estimator):
         self.budget_z = budget_z
         self.sync_alpha = sync_alpha
         self.sync_z = sync_z
+        self.side_steps = side_steps
+        self.side_z = side_z
         self.km = km
 
     def _check_params(self) -> None:
@@ -164,6 +180,8 @@ class JumpDetector(Estimator):
         as_positive("budget_z", self.budget_z, allow_zero=True)
         as_fraction("sync_alpha", self.sync_alpha, open_low=True, open_high=True)
         as_positive("sync_z", self.sync_z, allow_zero=True)
+        as_int("side_steps", self.side_steps, minimum=1)
+        as_positive("side_z", self.side_z, allow_zero=True)
         if self.km is not None and not isinstance(self.km, KramersMoyal):
             raise ValidationError(f"km: expected a KramersMoyal or None, got {type(self.km).__name__}")
 
@@ -178,12 +196,9 @@ class JumpDetector(Estimator):
         dt = traj.dt
         # Standardise by a robust (MAD) scale per window: the residual per unit diffusion
         # weight is N(0, sigma**2) off the jumps, and jumps are a few per cent of steps.
-        u = e / np.sqrt(km.step_weight_)
-        z = np.zeros_like(e)
-        for lo, hi in _blocks(n, self.window_steps):
-            mad = 1.482602218505602 * np.median(np.abs(u[lo:hi] - np.median(u[lo:hi], axis=0)), axis=0)
-            mad = np.maximum(mad, 1e-6 * np.sqrt(np.maximum(g.diffusion, 1e-300)) + 1e-300)
-            z[lo:hi] = (u[lo:hi] - np.median(u[lo:hi], axis=0)) / mad
+        blocks = _blocks(n, self.window_steps)
+        floor = 1e-6 * np.sqrt(np.maximum(g.diffusion, 1e-300)) + 1e-300
+        z = robust_z(e / np.sqrt(km.step_weight_), blocks, floor)
         post = np.column_stack(
             [
                 jump_posterior(
@@ -192,6 +207,13 @@ class JumpDetector(Estimator):
                 for k in range(dim)
             ]
         )
+        # A drift kink is explained by one side of the step, a jump by neither (jump_sides.py).
+        sides = side_residuals(traj.increments, dt, 1.0 - post, self.side_steps)
+        side_z, side_chi = side_support(z, sides, blocks, floor)
+        support = side_z >= self.side_z
+        # jointly, at the level the per-axis side_z stands for
+        joint_support = side_chi >= chdtri(dim, min(2.0 * ndtr(-self.side_z), 1.0))
+        z_cand = np.where(support, z, 0.0)
         # The joint budget uses the total rate over axes: any axis may carry the event.
         lam = np.maximum(g.jump_rate, 0.0)
 
@@ -199,8 +221,8 @@ class JumpDetector(Estimator):
         joint = np.zeros(n)
         in_budget = np.zeros((n, dim), dtype=bool)
         joint_budget = np.zeros(n, dtype=bool)
-        for lo, hi in _blocks(n, self.window_steps):
-            per_axis, js = ecod_window_scores(z[lo:hi])
+        for lo, hi in blocks:
+            per_axis, js = ecod_window_scores(z_cand[lo:hi])
             scores[lo:hi], joint[lo:hi] = per_axis, js
             t_w = float(dt[lo:hi].sum())
             for k in range(dim):
@@ -211,11 +233,11 @@ class JumpDetector(Estimator):
             passed = post > self.min_posterior
         else:
             passed = np.abs(z) > float(self.threshold)
-        jumps = in_budget & passed
+        jumps = in_budget & passed & support
         if dim >= 2:
             chi = np.sum(z**2, axis=1) > chdtri(dim, self.sync_alpha)
-            partial = np.abs(z) >= self.sync_z
-            sync = np.all(jumps, axis=1) | (joint_budget & chi & np.all(partial, axis=1))
+            partial = np.all(np.abs(z) >= self.sync_z, axis=1) & joint_support
+            sync = np.all(jumps, axis=1) | (joint_budget & chi & partial)
             jumps = jumps | sync[:, None]
         else:
             sync = jumps[:, 0].copy()

@@ -32,11 +32,72 @@ def detect_pooled(sim, k, seeds, theta=2.5):
 def test_f1_on_two_goal_records_with_fast_reaching(sim, k, min_f1):
     """Three axes, theta = 2.5/s (peak hand speed ~1 m/s), 20 x 30 s records, jumps of k step stds.
 
-    Measured: F1 0.925 at k = 5 and 0.964 at k = 8 (synchronous F1 0.98 / 0.99).
+    Measured: F1 0.931 at k = 5 and 0.970 at k = 8 (synchronous F1 0.986 at both).
     """
     (p, r, f1), (sp, sr, sf1) = detect_pooled(sim, k, range(20))
     assert f1 >= min_f1, (p, r, f1)
     assert sf1 >= 0.95, (sp, sr, sf1)
+
+
+def _after_switches(truth, n_steps=2):
+    """Steps (T-1,) that are among the first ``n_steps`` after a goal switch or the record start
+    (with ``onset_s=0`` the drift switches on abruptly at both): scored neither way."""
+    keep = np.ones(truth.goal_index.shape[0] - 1, dtype=bool)
+    for i in np.concatenate([[0], np.flatnonzero(np.diff(truth.goal_index)) + 1]):
+        keep[i : i + n_steps] = False
+    return keep
+
+
+def test_an_abrupt_drift_change_is_not_a_jump():
+    """1-D rest, then at step 80 an abrupt reach at theta = 4/s (the drift jumps from 0 to 2.4
+    m/s), and a 5-step-std jump at step 150. The centred detrend alone (side_z=0) flags steps
+    80-83; with the side test only the first two steps of the kink (80, 81) and the jump remain."""
+    rng = np.random.default_rng(0)
+    n = 200
+    x = np.zeros(n + 1)
+    for i in range(n):
+        drift = 4.0 * (0.6 - x[i]) if i >= 80 else 0.0
+        x[i + 1] = x[i] + drift * 0.05 + STEP_STD * rng.standard_normal()
+    x[151:] += 5 * STEP_STD
+    other = np.concatenate([[0.0], np.cumsum(STEP_STD * rng.standard_normal(n))])
+    traj = Trajectory(np.arange(n + 1) * 0.05, np.column_stack([x, other]))
+    ours, centred = (JumpDetector(side_z=z).fit(traj).jumps_[:, 0] for z in (0.75, 0.0))
+    assert ours[150] and centred[150]
+    assert not ours[82:100].any(), np.flatnonzero(ours)
+    assert centred[82:84].all(), np.flatnonzero(centred)  # the approach, flagged without the test
+    assert ours[~np.isin(np.arange(n), [80, 81, 150])].sum() <= 1  # at most one Gaussian-tail flag
+
+
+def _abrupt_f1(sim, theta, seeds, side_z=0.75):
+    preds, truths = [], []
+    for seed in seeds:
+        s = sim(
+            "two-goal", seed, duration=30.0, jump_dist="fixed", jump_var=(5 * STEP_STD) ** 2, theta=theta,
+            onset_s=0.0,
+        )  # fmt: skip
+        keep = _after_switches(s.truth)
+        preds.append(JumpDetector(side_z=side_z).fit(s.trajectory).jumps_[keep])
+        truths.append(s.truth.jumps[keep])
+    return pooled_prf(np.concatenate(preds), np.concatenate(truths))
+
+
+def test_f1_with_abrupt_goal_switches(sim):
+    """onset_s = 0 (the drift switches abruptly), theta = 4/s, 8 records of 30 s, jumps of 5
+    step stds; flags in the first two steps after a switch (or the record start) not scored.
+    Measured: F1 0.910 (P 0.924, R 0.897); without the side test 0.870 (P 0.844, R 0.897)."""
+    p, r, f1 = _abrupt_f1(sim, 4.0, range(8))
+    assert f1 >= 0.90 and p >= 0.90, (p, r, f1)
+    p0, _, f1_0 = _abrupt_f1(sim, 4.0, range(8), side_z=0.0)
+    assert f1 >= f1_0 + 0.03 and p >= p0 + 0.06, (f1, f1_0, p, p0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [2.0, 3.0, 4.0])
+def test_f1_with_abrupt_goal_switches_20_records(sim, theta):
+    """As above over 20 records per theta. Measured F1 0.927, 0.923, 0.920 at theta 2, 3, 4 /s
+    (0.919, 0.896, 0.856 without the side test)."""
+    p, r, f1 = _abrupt_f1(sim, theta, range(20))
+    assert f1 >= 0.90, (theta, p, r, f1)
 
 
 def test_fast_drift_is_not_mistaken_for_jumps(sim):
