@@ -122,8 +122,9 @@ def as_positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
 
 
 def as_fraction(name: str, value: Any, *, open_low: bool = False, open_high: bool = False) -> float:
-    v = as_positive(name, value, allow_zero=True)
-    if (open_low and v <= 0) or (open_high and v >= 1) or v > 1:
+    ok = not isinstance(value, bool) and isinstance(value, Real) and math.isfinite(float(value))
+    v = float(value) if ok else math.nan
+    if not ok or v < 0 or v > 1 or (open_low and v <= 0) or (open_high and v >= 1):
         lo = "(" if open_low else "["
         hi = ")" if open_high else "]"
         raise ValidationError(f"{name}: expected a number in {lo}0, 1{hi}, got {value!r}")

@@ -131,10 +131,14 @@ def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float) -> np.ndarr
     log_tail = float(np.log(tail)) - 2.0
 
     def term(k: int, sel: slice | np.ndarray = slice(None)) -> np.ndarray:
-        v = var[sel] + k * jump_var[sel]
-        m = mean[sel] + k * jump_mean[sel]
-        log_w = _log_poisson(k, n_jumps[sel], log_nj[sel])
-        return log_w - 0.5 * (_LOG_2PI + np.log(v) + (x[sel] - m) ** 2 / v)
+        # A component pushed to infinity (k jump_mean or k jump_var overflowing) holds no density.
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = var[sel] + k * jump_var[sel]
+            m = mean[sel] + k * jump_mean[sel]
+            out = _log_poisson(k, n_jumps[sel], log_nj[sel]) - 0.5 * (
+                _LOG_2PI + np.log(v) + (x[sel] - m) ** 2 / v
+            )
+        return np.where(np.isnan(out), -np.inf, out)
 
     k_lo, k_hi = _window(n_jumps, tail)
     acc = np.full(x.shape, -np.inf)
@@ -253,9 +257,16 @@ def mixture_mode(
         return out.reshape(shape)
     mean, var, n_jumps, jump_mean, jump_var = (a[small] for a in (mean, var, n_jumps, jump_mean, jump_var))
     k_lo, k_hi = _window(n_jumps, tail)
-    ends = (mean + k_lo * jump_mean, mean + k_hi * jump_mean)
-    sd = np.sqrt(var + k_hi * jump_var)
-    lo, hi = np.minimum(*ends) - 3 * sd, np.maximum(*ends) + 3 * sd
+    with np.errstate(over="ignore", invalid="ignore"):
+        ends = (mean + k_lo * jump_mean, mean + k_hi * jump_mean)
+        sd = np.sqrt(var + k_hi * jump_var)
+        lo, hi = np.minimum(*ends) - 3 * sd, np.maximum(*ends) + 3 * sd
+        width = hi - lo
+    if not np.all(np.isfinite(width)):
+        raise SolverError(
+            "jump_mean: the jumps' mean or variance times the expected jump count overflows; the "
+            "mixture has no finite mode to report"
+        )
     u = np.linspace(0.0, 1.0, grid).reshape((grid,) + (1,) * mean.ndim)
     xs = lo + u * (hi - lo)
     lp = log_mixture(xs, mean, var, n_jumps, jump_mean, jump_var, tail=tail)

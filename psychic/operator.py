@@ -34,6 +34,7 @@ import numpy as np
 from ._base import Estimator
 from ._validation import (
     DEFAULT_MAX_STEPS,
+    MAX_POSITION_M,
     MAX_TIME_S,
     as_array,
     as_choice,
@@ -287,9 +288,17 @@ class OperatorModel(Estimator):
 
     @staticmethod
     def _checked(tr: Transition, tau: np.ndarray, form: str) -> Transition:
-        """``tr`` when every moment is finite; else the :class:`SolverError` that says why."""
+        """``tr`` when every moment is finite and its mean stays within ten times the domain of
+        positions (beyond, log densities overflow); else the :class:`SolverError` that says why."""
         if all(np.all(np.isfinite(v)) for v in tr):
-            return tr
+            with np.errstate(over="ignore", invalid="ignore"):
+                reach = float(np.max(np.abs(tr.mean + tr.n_jumps * tr.jump_mean)))
+            if reach <= 10 * MAX_POSITION_M:
+                return tr
+            raise SolverError(
+                f"tau: over {float(np.max(tau)):g} s the model carries the hand {reach:.3g} m away, beyond "
+                f"the domain of positions ({MAX_POSITION_M:g} m): its drift or jump mean is absurd"
+            )
         if form == "propagated":
             raise SolverError(
                 f"tau: the model's drift diverges within {float(np.max(tau)):g} s (a locally repelling "

@@ -354,8 +354,8 @@ class SindyOperator(OperatorModel):
         if obj.jump_method not in ("mixture", "moments") or not ssr_ok:
             raise ModelFileError(f"{src}: field 'params' has jump_method {obj.jump_method!r} (mixture or "
                                  f"moments) and ssr {obj.ssr!r} (null or an object)")  # fmt: skip
-        library = model.get("library", {"degree": degree})
-        if not isinstance(library, dict) or library.get("degree") != degree:
+        library = model.get("library", {"type": "polynomial", "variables": ["x", "g"], "degree": degree})
+        if library != {"type": "polynomial", "variables": ["x", "g"], "degree": degree}:
             raise ModelFileError(f"{src}: field 'library' {library!r} disagrees with degree {degree}")
         axes = require(model, "axes", src)
         if not (isinstance(axes, list) and axes and all(isinstance(a, str) and a for a in axes)
