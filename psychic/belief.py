@@ -29,8 +29,8 @@ class Belief:
         Index of ``goal`` among the known goals; -1 for a discovered goal or no known goals.
     goal_weights : (K,)
         Eq 13's softmax proximity weights over the known goals (of the dynamic goal; of the hand
-        for ``"nn"``), summing to 1; shape (0,) without known goals. They rank the goals; they are
-        not a calibrated posterior.
+        for ``"nn"``), summing to 1; shape (0,) without known goals. They rank the goals by
+        distance; they are not a calibrated posterior (``goal_probs`` is).
     jump : (D,) bool
         A jump in the last step, per axis; ``synchronous``: on all axes at once.
     settled : float
@@ -52,6 +52,13 @@ class Belief:
         The model's MAP position ``horizon`` seconds ahead toward ``goal`` (m).
     horizon : float
         Prediction horizon (s).
+    goal_probs : (K,)
+        The calibrated goal probabilities over the known goals, the confidence a controller
+        thresholds (:mod:`psychic.goal_belief`): evidence comes from motion toward a goal
+        (beyond the hand's noise and sway) and from rest at a goal; when it says p the goal is
+        right with frequency p (expected calibration error about 0.02 on the study cohort).
+        The same in every mode; goal-det's label is its majority goal. Shape (0,) without known
+        goals (and by default, for a belief built by hand).
     """
 
     t: float
@@ -69,3 +76,4 @@ class Belief:
     model: OperatorModel = field(repr=False)
     prediction: np.ndarray = field(repr=False)
     horizon: float = 0.0
+    goal_probs: np.ndarray = field(default_factory=lambda: np.zeros(0))

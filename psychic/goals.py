@@ -12,13 +12,21 @@ settles on the hand where it lingers (xi1, 1/s), runs ahead along the motion dir
 (xi2, m/s), is pushed along the motion by the estimated jump size over a step with a detected
 jump (xi3, 1/s; ``S_jump`` is 1 on that step), and is drawn toward the known
 goals it approaches (xi4, 1/s). The two linear pulls are integrated exactly over each step
-(:func:`goal_step`), so no choice of xi overshoots. Strategies: ``"nn"`` is the known goal
-nearest to the hand (the baseline); ``"det"`` the known goal nearest to the dynamic goal;
-``"disc"`` the dynamic goal itself, labelled with a known goal within ``match_radius`` and
-``-1`` (discovered) otherwise.
+(:func:`goal_step`), so no choice of xi overshoots. Left alone, the run-ahead at equal xi would
+carry the goal metres beyond the hand; it is bounded by what the operator model says is
+reachable: for a linear drift the velocity ``v`` implies the goal ``X + v / theta``, so the
+dynamic goal stays within ``max(|v|, speed_floor) / theta`` of the hand (on the hand, to a
+centimetre, during a dwell), and inside the ``workspace`` box when one is given.
 
-:func:`goal_step` and :class:`psychic.settle.SettledScore` are the per-sample core that the offline
-:class:`GoalTracker` and the streaming :class:`psychic.OnlineInference` share.
+Strategies: ``"nn"`` is the known goal nearest to the hand (the baseline); ``"det"`` the known
+goal of the calibrated goal belief (:mod:`psychic.goal_belief`: the implied goal's evidence,
+filtered; the label moves to a goal once it holds the majority of the probability); ``"disc"``
+the dynamic goal itself, labelled with a known goal within ``match_radius`` and ``-1``
+(discovered) otherwise. Every mode reports the belief's probabilities (``goal_probs_``).
+
+:func:`goal_step`, :class:`psychic.goal_belief.GoalBelief` and
+:class:`psychic.settle.SettledScore` are the per-sample core that the offline :class:`GoalTracker`
+and the streaming :class:`psychic.OnlineInference` share.
 :func:`psychic.goal_dynamics.fit_goal_dynamics` fits the xi by SINDy (paper Table II).
 
 Equation numbers are those of the paper this package implements: Bowman and Zhang,
@@ -34,6 +42,8 @@ import numpy as np
 from ._base import Estimator
 from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
+from .goal_belief import BeliefTrack, belief_track
+from .goal_discovery import discover_goals
 from .settle import settledness
 from .trajectory import Trajectory, check_trajectory, nearest_goal_index
 
@@ -42,6 +52,8 @@ __all__ = [
     "GOAL_MODES",
     "GoalInputs",
     "GoalTracker",
+    "belief_params",
+    "check_workspace",
     "check_xi",
     "goal_features",
     "goal_inputs",
@@ -61,6 +73,29 @@ def check_xi(xi: Any) -> np.ndarray:
     if np.any(xi < 0):
         raise ValidationError(f"xi: expected four non-negative weights, got {xi.tolist()}")
     return xi
+
+
+def check_workspace(workspace: Any, n_axes: int) -> np.ndarray | None:
+    """A workspace box ``(lo, hi)`` (m) as a validated (2, D) array with ``lo < hi``, or None."""
+    if workspace is None:
+        return None
+    box = as_array("workspace", workspace)
+    box = box.reshape(2, 1) if box.shape == (2,) and n_axes == 1 else box
+    if box.shape != (2, n_axes) or np.any(box[0] >= box[1]):
+        raise ValidationError(
+            f"workspace: expected (lo, hi), each {n_axes} values in metres with lo < hi, got {box.tolist()}"
+        )
+    return box
+
+
+def belief_params(theta: Any, hazard: Any, evidence_s: Any, speed_floor: Any) -> dict[str, float]:
+    """The goal belief's parameters (:class:`psychic.goal_belief.GoalBelief`), validated."""
+    return {
+        "theta": as_positive("theta", theta),
+        "hazard": as_positive("hazard", hazard),
+        "evidence_s": as_positive("evidence_s", evidence_s),
+        "speed_floor": as_positive("speed_floor", speed_floor),
+    }
 
 
 # ----------------------------------------------------------------------------- eq 13
@@ -97,6 +132,8 @@ def goal_step(
     xi: np.ndarray,
     proximity: float,
     dt: float,
+    reach: float = np.inf,
+    workspace: np.ndarray | None = None,
 ) -> np.ndarray:
     """One sample of eq 13: the dynamic goal after ``dt`` seconds.
 
@@ -104,22 +141,31 @@ def goal_step(
     The linear pulls toward the hand (``a = xi1 S_settled``) and toward the weighted known goals
     (``b = xi4 S_move``) are integrated exactly with the rest held over the step:
     ``g + phi(k dt) (a (X - g) + b (gbar - g) + (xi2 S_move + xi3 S_jump sigma_b) v_dir)`` with
-    ``k = a + b`` and ``phi = (1 - exp(-k dt)) / k``.
+    ``k = a + b`` and ``phi = (1 - exp(-k dt)) / k``. The result is then held within ``reach``
+    (m) of the hand ``x`` and inside the ``workspace`` box (2, D) when given.
     """
     f = goal_features(g, x, v_dir, s_set, leap, goals, proximity)
     k = xi[0] * s_set + (xi[3] * (1.0 - s_set) if goals is not None else 0.0)
     phi = -np.expm1(-k * dt) / k if k * dt > 1e-12 else dt
-    return g + phi * (f @ xi)
+    out = g + phi * (f @ xi)
+    ahead = out - x
+    dist = float(np.sqrt(ahead @ ahead))
+    if dist > reach:
+        out = x + ahead * (reach / dist)
+    if workspace is not None:
+        out = np.clip(out, workspace[0], workspace[1])
+    return out
 
 
 def goal_label(
-    mode: str, x: np.ndarray, g: np.ndarray, goals: np.ndarray | None, radius: float
+    mode: str, x: np.ndarray, g: np.ndarray, goals: np.ndarray | None, radius: float, belief: np.ndarray
 ) -> np.ndarray:
-    """Goal indices of the strategy for points x (n, D) and dynamic goals g (n, D)."""
+    """Goal indices of the strategy for points x (n, D), dynamic goals g (n, D) and the goal
+    belief's labels ``belief`` (n,)."""
     if mode == "nn":
         return nearest_goal_index(x, goals)
     if mode == "det":
-        return nearest_goal_index(g, goals)
+        return np.asarray(belief, dtype=int)
     if goals is None:
         return np.full(g.shape[0], -1)
     near = nearest_goal_index(g, goals)
@@ -144,6 +190,12 @@ class GoalTracker(Estimator):
         ``"disc"``: a dynamic goal within this distance (m) of a known goal takes its label.
     min_dwell_s : float
         ``"disc"``: shortest settled stretch (s) that makes a discovered goal.
+    theta, hazard, evidence_s, speed_floor : float
+        The goal belief (:class:`psychic.goal_belief.GoalBelief`): drift rate (1/s) that turns a
+        velocity into the goal it implies (and bounds the dynamic goal), goal switch rate
+        (1/s), evidence window (s), wander speed (m/s) of a hand that heads nowhere.
+    workspace : (lo, hi), optional
+        A box (each (D,), m) the dynamic goal stays in.
     jumps : (T-1, D) bool, optional
         Precomputed jump flags; by default a :class:`psychic.JumpDetector` is fitted.
     jump_std : (D,) float, optional
@@ -153,7 +205,8 @@ class GoalTracker(Estimator):
     ----------
     goal_ : (T, D) inferred goal per sample (m).
     goal_index_ : (T,) index into the known goals, -1 for a discovered goal.
-    dynamic_goal_ : (T, D) the eq-13 dynamic goal.
+    goal_probs_ : (T, K) the calibrated goal probabilities (K = 0 without known goals).
+    dynamic_goal_ : (T, D) the eq-13 dynamic goal, bounded (module docstring).
     settled_ : (T,) S_settled.
     direction_ : (T-1, D) unit motion direction per step.
     jumps_ : (T-1, D) the jump flags used.
@@ -169,7 +222,12 @@ class GoalTracker(Estimator):
         window_s: float = 0.5,
         proximity: float = 0.1,
         match_radius: float = 0.05,
-        min_dwell_s: float = 0.5,
+        min_dwell_s: float = 0.4,
+        theta: float = 4.0,
+        hazard: float = 1.0,
+        evidence_s: float = 0.25,
+        speed_floor: float = 0.05,
+        workspace: Any = None,
         jumps: Any = None,
         jump_std: Any = None,
     ) -> None:
@@ -179,6 +237,11 @@ class GoalTracker(Estimator):
         self.proximity = proximity
         self.match_radius = match_radius
         self.min_dwell_s = min_dwell_s
+        self.theta = theta
+        self.hazard = hazard
+        self.evidence_s = evidence_s
+        self.speed_floor = speed_floor
+        self.workspace = workspace
         self.jumps = jumps
         self.jump_std = jump_std
 
@@ -189,15 +252,18 @@ class GoalTracker(Estimator):
         proximity = as_positive("proximity", self.proximity)
         radius = as_positive("match_radius", self.match_radius)
         min_dwell = as_positive("min_dwell_s", self.min_dwell_s, allow_zero=True)
+        params = belief_params(self.theta, self.hazard, self.evidence_s, self.speed_floor)
         traj = check_trajectory(traj, min_samples=13)
+        workspace = check_workspace(self.workspace, traj.n_axes)
         goals = traj.goals
         if mode in ("nn", "det") and goals is None:
             raise ValidationError(f"traj: mode {mode!r} needs known goals (traj.goals); 'disc' works without")
         jumps, jump_std = self._jumps(traj)
-        inp = goal_inputs(traj, window, jumps, jump_std)
+        inp = goal_inputs(traj, window, jumps, jump_std, params, workspace)
         settled, direction = inp.settled, inp.direction
         g = integrate_goal(inp, xi, proximity)
-        idx = goal_label(mode, traj.x, g, goals, radius)
+        idx = goal_label(mode, traj.x, g, goals, radius, inp.belief.index)
+        self.goal_probs_ = inp.belief.probs
         self.dynamic_goal_ = g
         self.settled_ = settled
         self.direction_ = direction
@@ -206,7 +272,7 @@ class GoalTracker(Estimator):
         self.goal_index_ = idx
         self.n_switches_ = int(np.count_nonzero(np.diff(idx)))
         self.discovered_ = (
-            _discover(traj, settled, goals, radius, min_dwell)
+            discover_goals(traj, settled, goals, radius, min_dwell, 2.0 * window)
             if mode == "disc"
             else np.zeros((0, traj.n_axes))
         )
@@ -246,28 +312,6 @@ def _direction(traj: Trajectory, window: float) -> np.ndarray:
     return np.divide(v, speed, out=np.zeros_like(v), where=speed > 0)
 
 
-def _discover(traj, settled, goals, radius, min_dwell) -> np.ndarray:
-    """Centres of settled stretches (S_settled > 0.5 for >= min_dwell) far from every known goal."""
-    on = settled > 0.5
-    out: list[np.ndarray] = []
-    i, n = 0, traj.n_samples
-    while i < n:
-        if not on[i]:
-            i += 1
-            continue
-        j = i
-        while j < n and on[j]:
-            j += 1
-        if traj.t[j - 1] - traj.t[i] >= min_dwell:
-            centre = np.median(traj.x[i:j], axis=0)
-            known = goals is not None and np.min(np.linalg.norm(goals - centre, axis=1)) <= radius
-            seen = any(np.linalg.norm(c - centre) <= radius for c in out)
-            if not known and not seen:
-                out.append(centre)
-        i = j
-    return np.array(out).reshape(-1, traj.n_axes)
-
-
 # ----------------------------------------------------------------------------- Table II
 class GoalInputs(NamedTuple):
     """Per-step eq-13 inputs of one record (all but the dynamic goal itself)."""
@@ -278,20 +322,35 @@ class GoalInputs(NamedTuple):
     direction: np.ndarray  # (T-1, D)
     leap: np.ndarray  # (T-1,) S_jump sigma_b per step (m)
     goals: np.ndarray | None
+    belief: BeliefTrack  # the goal belief per sample; its reach bounds the dynamic goal
+    workspace: np.ndarray | None  # (2, D) box, m
 
 
-def goal_inputs(traj: Trajectory, window: float, jumps: np.ndarray, size: np.ndarray) -> GoalInputs:
+def goal_inputs(
+    traj: Trajectory,
+    window: float,
+    jumps: np.ndarray,
+    size: np.ndarray,
+    params: dict[str, float] | None = None,
+    workspace: np.ndarray | None = None,
+) -> GoalInputs:
+    """The eq-13 inputs of ``traj``: settledness and direction over ``window`` s, the jump push
+    from the flags ``jumps`` (T-1, D) and sizes ``size`` (D,), the goal belief with ``params``
+    (:func:`belief_params`; the defaults when None) and the ``workspace`` box."""
     leap = np.array([float(np.linalg.norm(size[j])) if j.any() else 0.0 for j in jumps])
-    return GoalInputs(traj.x, traj.dt, settledness(traj, window), _direction(traj, window), leap, traj.goals)
+    belief = belief_track(traj.x, traj.dt, jumps, traj.goals, **(params or {}))
+    settled, direction = settledness(traj, window), _direction(traj, window)
+    return GoalInputs(traj.x, traj.dt, settled, direction, leap, traj.goals, belief, workspace)
 
 
 def integrate_goal(inp: GoalInputs, xi: np.ndarray, proximity: float) -> np.ndarray:
-    """The eq-13 dynamic goal (T, D) from ``g_0 = X_0``."""
+    """The eq-13 dynamic goal (T, D) from ``g_0 = X_0``, bounded (:func:`goal_step`)."""
     g = np.empty_like(inp.x)
-    g[0] = inp.x[0]
+    reach, box = inp.belief.reach, inp.workspace
+    g[0] = inp.x[0] if box is None else np.clip(inp.x[0], box[0], box[1])
     for i in range(inp.dt.shape[0]):
         g[i + 1] = goal_step(
             g[i], inp.x[i + 1], inp.direction[i], inp.settled[i + 1], inp.leap[i], inp.goals, xi, proximity,
-            inp.dt[i],
+            inp.dt[i], reach[i + 1], box,
         )  # fmt: skip
     return g

@@ -3,19 +3,20 @@
 :class:`OnlineInference` takes one sample at a time, ``update(t, x) -> Belief``, and keeps only
 bounded windows and running sums, so the work per sample does not grow with the stream:
 
-- **SINDy drift**: per axis the normal equations of the library ``Θ(x_a, g_a)`` (goal as control
-  input, the strategy's goal of the previous sample) against ``d_a / dt`` are accumulated in
-  O(p²) (:class:`psychic._ssr.NormalEquations`) and pysindy's SSR is run on them
-  (:func:`psychic._ssr_batch.ssr_normal_many`): the coefficients equal a pysindy SSR fit on the
-  same prefix (to rounding; tested to 1e-8 of their scale) without touching past samples.
+- **SINDy drift**: :class:`psychic.online_sindy.StreamingSindy`, the normal equations of the
+  library ``Θ(x_a, g_a)`` (goal as control input, the strategy's goal of the previous sample)
+  accumulated in O(p²) and pysindy's SSR run on them: the coefficients equal a pysindy SSR fit
+  on the same prefix (to rounding; tested to 1e-8 of their scale) without touching past samples.
 - **Jumps**: :class:`psychic.online_jumps.StreamingJumpTest`, the offline
   :class:`psychic.JumpDetector`'s rule on bounded sorted windows of detrended residuals.
 - **Kramers–Moyal**: causal windowed raw moments ``M1, M2, M4, M6`` of the increments over the
   last ``km_window_s`` seconds and their eq 8–9 jump parameters (``Belief.km``); the model's
   diffusion, jump rate and jump variance from running sums over the prefix (non-jump residual
   power, jump count and jump residual power).
-- **Goals**: :class:`psychic.settle.SettledScore` (causal settledness) and
-  :func:`psychic.goals.goal_step` (eq 13), the same code as the offline
+- **Goals**: :class:`psychic.goal_belief.GoalBelief` (the calibrated goal probabilities,
+  ``Belief.goal_probs``, and goal-det's label), :class:`psychic.settle.SettledScore` (causal
+  settledness) and :func:`psychic.goals.goal_step` (eq 13, bounded by the reach the belief's
+  velocity implies and by the workspace), the same code as the offline
   :class:`psychic.GoalTracker`; the strategy ``mode`` labels the goal.
 - **NLL baseline** (``model="nll"``): :class:`psychic.online_nll.StreamingNLL`, warm-started
   refits every ``nll_refit_every`` samples (the paper refits at every sample).
@@ -31,16 +32,26 @@ from typing import Any
 
 import numpy as np
 
-from ._ssr import NormalEquations, polynomial_features, polynomial_powers, ssr_normal
-from ._ssr_batch import ssr_normal_many
+from ._ssr import polynomial_powers, ssr_normal
 from ._validation import as_array, as_choice, as_fraction, as_int, as_positive, check_sample
 from .belief import Belief
 from .exceptions import ValidationError
-from .goals import DEFAULT_XI, GOAL_MODES, check_xi, goal_label, goal_step, goal_weights
+from .goal_belief import GoalBelief
+from .goals import (
+    DEFAULT_XI,
+    GOAL_MODES,
+    belief_params,
+    check_workspace,
+    check_xi,
+    goal_label,
+    goal_step,
+    goal_weights,
+)
 from .linear import LinearOperator
 from .online_jumps import StreamingJumpTest
 from .online_km import StreamingKM
 from .online_nll import StreamingNLL
+from .online_sindy import StreamingSindy
 from .operator import OperatorModel
 from .settle import SettledScore
 from .sindy import SindyOperator
@@ -71,6 +82,8 @@ class OnlineInference:
         SINDy drift library degree (as :class:`psychic.SindyOperator`).
     xi, window_s, proximity, match_radius
         Eq-13 weights, settledness window (s), proximity scale (m), disc label radius (m).
+    theta, hazard, evidence_s, speed_floor, workspace
+        The goal belief and the bound of the dynamic goal, as :class:`psychic.GoalTracker`.
     jump_window_steps : int
         Residuals per axis in the jump detector's sorted window.
     threshold, budget_z, sync_alpha, sync_z
@@ -108,6 +121,11 @@ class OnlineInference:
         window_s: float = 0.5,
         proximity: float = 0.1,
         match_radius: float = 0.05,
+        theta: float = 4.0,
+        hazard: float = 1.0,
+        evidence_s: float = 0.25,
+        speed_floor: float = 0.05,
+        workspace: Any = None,
         jump_window_steps: int = 200,
         threshold: float = 3.25,
         budget_z: float = 3.0,
@@ -140,6 +158,10 @@ class OnlineInference:
         self.window_s = as_positive("window_s", window_s)
         self.proximity = as_positive("proximity", proximity)
         self.match_radius = as_positive("match_radius", match_radius)
+        self.belief_params = belief_params(theta, hazard, evidence_s, speed_floor)
+        if goals is not None:  # D is known: check the box now, not at the first sample
+            check_workspace(workspace, goals.shape[1])
+        self.workspace = workspace if workspace is None else as_array("workspace", workspace)
         self.jump_window_steps = as_int("jump_window_steps", jump_window_steps, minimum=10)
         self.threshold = as_positive("threshold", threshold)
         self.budget_z = as_positive("budget_z", budget_z, allow_zero=True)
@@ -182,18 +204,9 @@ class OnlineInference:
         d = x.shape[0]
         if self.goals is not None and self.goals.shape[1] != d:
             raise ValidationError(f"x: expected {self.goals.shape[1]} axes to match goals, got {d}")
-        p = self._powers.shape[0]
-        # Degree <= 2: the sums of all axes as one batch (ssr_normal_many). Degree >= 3 also
-        # keeps each axis's QR factor (NormalEquations), whose unbias step stays as accurate as
-        # pysindy's lstsq where the sums alone would lose cond(Θ_S)².
-        self._ne = [NormalEquations(p, factor=True) for _ in range(d)] if self.degree >= 3 else None
-        self._gram = np.zeros((d, p, p))
-        self._rhs = np.zeros((d, p))
-        self._yy = np.zeros(d)
-        self._n = 0
-        self._res = [(np.zeros((d, p, p)), np.zeros((d, p)), np.zeros(d)) for _ in range(2)]
-        self._theta = self._features(x, x)  # replaced by the first belief's rows
-        self._coef = np.zeros((d, p))
+        self._box = check_workspace(self.workspace, d)
+        self._sindy = StreamingSindy(d, self._powers, self.degree, self.ssr)
+        self._theta = self._sindy.features(x, x)  # replaced by the first belief's rows
         self._jumps = StreamingJumpTest(
             d,
             window_steps=self.jump_window_steps,
@@ -210,7 +223,9 @@ class OnlineInference:
         self._km = StreamingKM(d, self.km_window_s)
         self._calm_e2 = np.zeros(d)
         self._jump_e2 = np.zeros(d)
-        self._g = x.copy()
+        self._core = GoalBelief(self.goals, d, **self.belief_params)
+        self._evidence = self._core.start(x)
+        self._g = x.copy() if self._box is None else np.clip(x, self._box[0], self._box[1])
         self._goal, self._index = self._strategy(x, self._g)
         if self.model == "nll":
             self._nll = StreamingNLL(
@@ -221,14 +236,9 @@ class OnlineInference:
             )
             self._nll.update(t, x)
 
-    def _features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """Library rows (D, p) of (x_a, g_a), bit-identical to pysindy's products."""
-        if self.degree <= 2:  # pow with exponent <= 2 is exact: x**2 == x*x, x**1 * g**1 == x*g
-            return x[:, None] ** self._powers[:, 0] * g[:, None] ** self._powers[:, 1]
-        return polynomial_features(x, g, self._powers)
-
     def _strategy(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, int]:
-        idx = int(goal_label(self.mode, x[None], g[None], self.goals, self.match_radius)[0])
+        det = np.array([self._evidence.index])
+        idx = int(goal_label(self.mode, x[None], g[None], self.goals, self.match_radius, det)[0])
         goal = g.copy() if self.mode == "disc" else self.goals[idx]
         return goal, idx
 
@@ -262,48 +272,20 @@ class OnlineInference:
             self._jump_e2 += np.where(jump, e**2, 0.0)
         s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
         leap = float(np.linalg.norm(self._jump_sizes[jump])) if jump.any() else 0.0
-        self._g = goal_step(self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt)
+        self._evidence = ev = self._core.update(x, d, dt, bool(jump.any()))
+        self._g = goal_step(
+            self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box
+        )
         self._goal, self._index = self._strategy(x, self._g)
         self._t, self._x = t, x
         self.n_samples_ += 1
         if self.model == "sindy":
-            y = d / dt
-            if self._ne is not None:
-                for a, ne in enumerate(self._ne):
-                    ne.update(theta[a], y[a])
-            outer = theta[:, :, None] * theta[:, None, :]
-            self._gram += outer
-            self._rhs += theta * y[:, None]
-            self._yy += y * y
-            self._n += 1
-            # The same sums weighted by dt², split by the jump flags (0: calm steps, 1: jumps):
-            # the residual power sum(e²) = sum(dt² (y - θ·w)²) of the current fit, in O(p²).
-            for k, sel in enumerate((~jump, jump)):
-                w2 = np.where(sel, dt * dt, 0.0)
-                gram, rhs, yy = self._res[k]
-                gram += w2[:, None, None] * outer
-                rhs += (w2 * y)[:, None] * theta
-                yy += w2 * y * y
+            self._sindy.add(theta, d / dt, dt, jump)
             if self.n_samples_ % self.refit_every == 0:
-                self._refit_sindy()
+                self._sindy.refit()
         else:
             self._nll.update(t, x)
         return self._belief(t, x, jump, sync, s, s_axes)
-
-    def _refit_sindy(self) -> None:
-        if self._n <= self._powers.shape[0]:
-            return  # fewer samples than library terms
-        # An axis whose library still has an all-zero column (a goal coordinate of exactly 0 so
-        # far) waits: column normalisation would divide by zero (pysindy returns NaN there).
-        ok = np.all(np.einsum("app->ap", self._gram) > 0, axis=1)
-        if not ok.any():
-            return
-        if self._ne is not None:
-            for a in np.flatnonzero(ok):
-                ne = self._ne[a]
-                self._coef[a] = ssr_normal(ne.gram, ne.rhs, ne.yy, ne.n, factor=ne.factor, **self.ssr)
-            return
-        self._coef[ok] = ssr_normal_many(self._gram[ok], self._rhs[ok], self._yy[ok], self._n, **self.ssr)
 
     def _noise_terms(self) -> tuple[np.ndarray, np.ndarray]:
         """sigma² and sigma_b² (D,) of the stream so far.
@@ -313,13 +295,7 @@ class OnlineInference:
         mean squared residual of the jump steps less one step's diffusion.
         """
         if self.model == "sindy":
-            w = self._coef
-            calm, jumps = (
-                np.maximum(
-                    yy - 2.0 * np.einsum("ap,ap->a", w, rhs) + np.einsum("ap,apq,aq->a", w, gram, w), 0.0
-                )
-                for gram, rhs, yy in self._res
-            )
+            calm, jumps = self._sindy.residual_power()
         else:
             calm, jumps = self._calm_e2, self._jump_e2
         counts = self._jumps
@@ -338,7 +314,7 @@ class OnlineInference:
         else:
             weights = goal_weights(x if self.mode == "nn" else self._g, self.goals, self.proximity)
         h = self.horizon
-        self._theta = self._features(x, self._goal)  # the next step's library rows
+        self._theta = self._sindy.features(x, self._goal)  # the next step's library rows
         if self.n_samples_:
             s2, jv = self._noise_terms()
             lam = self._jumps.n_jumps / max(self._jumps.elapsed, 1e-300)
@@ -346,11 +322,12 @@ class OnlineInference:
             s2 = lam = jv = np.zeros(dim)
         self._jump_sizes = np.sqrt(jv)  # the next step's jump push (eq 13), causal
         if self.model == "sindy":
+            coef = self._sindy.coef
             model: OperatorModel = SindyOperator.from_coefficients(
-                self._powers, self._coef.copy(), s2, lam, jv, axes=default_axes(dim), degree=self.degree
+                self._powers, coef.copy(), s2, lam, jv, axes=default_axes(dim), degree=self.degree
             )
             # zero-mean jumps: the MAP of the held-drift density is its mean
-            prediction = x + np.einsum("ap,ap->a", self._theta, self._coef) * h
+            prediction = x + np.einsum("ap,ap->a", self._theta, coef) * h
         elif self._nll.model is not None:
             model = self._nll.model
             prediction = model.predict(x[None], self._goal[None], h)[0]
@@ -364,6 +341,7 @@ class OnlineInference:
             goal=self._goal.copy(),
             goal_index=self._index,
             goal_weights=weights,
+            goal_probs=self._evidence.probs.copy(),
             jump=jump.copy(),
             synchronous=bool(sync),
             settled=float(s),

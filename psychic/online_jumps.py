@@ -11,6 +11,12 @@ window (the offline detector's rule, :func:`psychic.jumps.jump_budget`). Synchro
 joint chi-square test with every axis beyond ``sync_z``. The budget's jump rate (1/s) is
 ``(jumps seen + prior_jump_rate prior_time) / (elapsed + prior_time)``.
 
+A jump changes one step; a drift change (the start of a reach, a goal switch) changes every step
+from it on. A causal test sees the second side one step late: when a flagged step is followed
+by another outlier of the same sign on the same axis, the drift has changed. That step is not
+flagged, and the local drift restarts from the mean velocity of the two steps, so the detrend
+catches up at once instead of holding the old drift (and flagging the whole reach).
+
 Equation numbers are those of the paper this package implements: Bowman and Zhang,
 "Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
 """
@@ -68,6 +74,8 @@ class StreamingJumpTest:
         d = self.n_axes
         self._windows = [SortedWindow(self.window_steps) for _ in range(d)]
         self._recent: deque[np.ndarray] = deque(maxlen=self.detrend_steps)
+        # the last step's flags, residual signs and velocity, when it flagged any axis
+        self._flagged: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.n_jumps = np.zeros(d)
         self.calm_time = np.zeros(d)
         self.elapsed = 0.0
@@ -76,14 +84,24 @@ class StreamingJumpTest:
         """Test the step with increment ``d`` (D,) (m) over ``dt`` seconds."""
         local = np.mean(self._recent, axis=0) if len(self._recent) >= 3 else np.zeros_like(d)
         e = d - local * dt
-        jump, sync = self._flags(e, dt)
+        jump, sync, z = self._flags(e, dt)
+        if self._flagged is not None:
+            flagged, sign, velocity = self._flagged
+            kink = flagged & (jump | (np.abs(z) > self.threshold)) & (np.sign(z) == sign)
+            if kink.any():  # a drift change, not two jumps: the local drift restarts from both steps
+                restart = 0.5 * (velocity + d / dt)
+                for k, v in enumerate(self._recent):
+                    self._recent[k] = np.where(kink, restart, v)
+                jump = jump & ~kink
+                sync = sync and bool(jump.all())
+        self._flagged = (jump, np.sign(z), d / dt) if jump.any() else None
         self._recent.append(np.where(jump, local, d / dt))
         self.elapsed += dt
         self.calm_time += np.where(jump, 0.0, dt)
         self.n_jumps += jump
         return JumpStep(e, jump, sync)
 
-    def _flags(self, e: np.ndarray, dt: float) -> tuple[np.ndarray, bool]:
+    def _flags(self, e: np.ndarray, dt: float) -> tuple[np.ndarray, bool, np.ndarray]:
         u = e / np.sqrt(dt)
         dim = u.shape[0]
         z = np.zeros(dim)
@@ -104,4 +122,4 @@ class StreamingJumpTest:
             sync = bool(jump.all() or (np.sum(z**2) > self._chi and np.all(np.abs(z) >= self.sync_z)))
             if sync:
                 jump = np.ones(dim, dtype=bool)
-        return jump, sync
+        return jump, sync, z

@@ -81,23 +81,39 @@ def test_det_beats_nn_on_two_goal_records(sim):
     assert np.sum(lat_det < lat_nn) >= 15
 
 
-def test_fit_goal_dynamics_lowers_held_out_rss(sim):
-    """Fit the eq-13 xi on 10 two-goal records with the intended goal as reference, score on
-    10 others. Measured: xi = (19.9, 0, 0, 20.0) (run-ahead and jump terms eliminated by SSR),
-    RSS 145.7 m² fitted vs 402.0 m² with equal weights over 1013 held-out steps (ratio 0.36).
-    (The held-out det accuracy with the fitted xi is 0.56 against 0.89 with equal weights: the
-    one-step RSS to a piecewise-constant reference penalises the run-ahead that det needs.)"""
-    from psychic import fit_goal_dynamics
+def test_bounded_dynamic_goal_and_its_fit(sim):
+    """The run-ahead bounded by the reach the hand's velocity implies (|g - X| <= max(|v|,
+    speed_floor) / theta): on 10 default two-goal records the dynamic goal's largest distance from
+    the hand is 0.11-0.22 m (1.08-1.23 m unbounded) and the intended goal's one-step RSS from it
+    30.3 m² (402.0 m² unbounded, over 1013 steps). Fitting the xi by SINDy on 10 other records
+    (measured xi (104.1, 2.1, 0, 0)) no longer lowers it: 31.1 m² held out, 35.7 against 34.2 m²
+    in sample; the fit's linear terms do not see the bound."""
+    from psychic import JumpDetector, fit_goal_dynamics
+    from psychic.goals import DEFAULT_XI, goal_inputs, integrate_goal
 
     def pairs(seeds):
         return [(sim("two-goal", s).trajectory, sim("two-goal", s).truth.goal) for s in seeds]
 
     train, test = pairs(range(10)), pairs(range(100, 110))
+    rss_bounded = rss_free = 0.0
+    for traj, ref in test:
+        det = JumpDetector().fit(traj)
+        inp = goal_inputs(traj, 0.5, det.jumps_, det.jump_std_)
+        free = inp._replace(belief=inp.belief._replace(reach=np.full(traj.n_samples, np.inf)))
+        g, g_free = (
+            integrate_goal(inp, np.array(DEFAULT_XI), 0.1),
+            integrate_goal(free, np.array(DEFAULT_XI), 0.1),
+        )
+        ahead = np.linalg.norm(g - traj.x, axis=1)
+        assert np.all(ahead <= inp.belief.reach + 1e-12) and ahead.max() <= 0.25, ahead.max()
+        assert np.linalg.norm(g_free - traj.x, axis=1).max() >= 1.0
+        rss_bounded += float(np.sum((g[1:] - ref[1:]) ** 2))
+        rss_free += float(np.sum((g_free[1:] - ref[1:]) ** 2))
     fit = fit_goal_dynamics(train, test)
     assert fit.n_steps == sum(traj.n_samples - 1 for traj, _ in test)
-    assert fit.rss_fitted <= 0.6 * fit.rss_equal, (fit.xi, fit.rss_fitted, fit.rss_equal)
+    assert fit.rss_equal == pytest.approx(rss_bounded, rel=1e-12)
+    assert rss_bounded <= 0.1 * rss_free, (rss_bounded, rss_free)
     np.testing.assert_array_equal(fit.xi_used, np.maximum(fit.xi, 0.0))
-    assert fit.xi_used[0] > 8.0 and fit.xi_used[3] > 8.0, fit.xi  # stronger pulls than the default
-    # In-sample the fitted weights cannot do worse than equal weights either.
+    assert abs(fit.rss_fitted / fit.rss_equal - 1.0) <= 0.1, (fit.xi, fit.rss_fitted, fit.rss_equal)
     own = fit_goal_dynamics(train)
-    assert own.rss_fitted <= own.rss_equal
+    assert own.rss_fitted <= 1.1 * own.rss_equal

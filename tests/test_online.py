@@ -143,7 +143,9 @@ def test_prediction_is_the_drift_step(sim):
 # --------------------------------------------------------------------------- bounded state
 def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
     """A 250 s tour (5001 samples): every window stays within its configured size and no
-    internal array or container grows; the work per sample is bounded (SortedWindow pushes)."""
+    internal array or container grows; the work per sample is bounded (SortedWindow pushes:
+    one per axis for jumps, one combined and one per axis for calm SNRs, one per axis for the
+    goal belief's noise)."""
     traj = sim("tour", 0, duration=250.0).trajectory
     assert traj.n_samples >= 5000
     pushes = []
@@ -159,6 +161,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
     history = 400  # SettledScore's default calm history
     steps_max = int(np.ceil(oi.window_s / DT)) + 1
     km_max = int(np.ceil(oi.km_window_s / DT)) + 1
+    evidence_max = int(np.ceil(oi.belief_params["evidence_s"] / DT)) + 1
     worst: dict[str, int] = {}
 
     def note(key, n):
@@ -178,6 +181,9 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
             note(f"settle_calm{k}", len(store))
         note("km", len(oi._km._steps))
         note("recent", len(oi._jumps._recent))
+        note("evidence", len(oi._core._steps))
+        for k, store in enumerate(oi._core._noise):
+            note(f"noise{k}", len(store))
         if i in (2500, traj.n_samples - 1):
             snapshots[i] = _container_sizes(oi)
     assert all(worst[f"jw{a}"] == oi.jump_window_steps for a in range(d))  # full, never more
@@ -185,10 +191,12 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
     # the calm-SNR histories fill up (400) and stop there
     assert worst["settle_calm"] == history and all(worst[f"settle_calm{k}"] == history for k in range(d))
     assert worst["recent"] == oi.detrend_steps
+    assert worst["evidence"] <= evidence_max, worst  # measured 5
+    assert all(worst[f"noise{k}"] == oi._core.history for k in range(d))  # 200, full and no more
     assert oi._jumps._recent.maxlen == oi.detrend_steps
     # Nothing else grows between samples 2500 and 5000 (lengths of every array and container).
     assert snapshots[2500] == snapshots[traj.n_samples - 1]
-    assert max(pushes) <= 2 * d + 1  # one per axis (jumps), one combined and one per axis (calm)
+    assert max(pushes) <= 3 * d + 1
 
 
 def _container_sizes(oi) -> dict[str, int]:
@@ -198,7 +206,7 @@ def _container_sizes(oi) -> dict[str, int]:
             out[name] = v.size
         elif isinstance(v, list | tuple) or hasattr(v, "maxlen"):
             out[name] = len(v)
-    for part in ("_settle", "_jumps", "_km"):
+    for part in ("_settle", "_jumps", "_km", "_core", "_sindy"):
         for name, v in vars(getattr(oi, part)).items():
             if isinstance(v, np.ndarray) or hasattr(v, "maxlen"):
                 out[f"{part}.{name}"] = len(v)

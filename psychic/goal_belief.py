@@ -1,0 +1,228 @@
+"""The calibrated goal belief: which known goal the hand is heading for, as probabilities.
+
+Under the linear drift of the operator model, ``v = theta (g - X)``, a hand moving with velocity
+``v`` implies the goal ``X + v / theta``, and a hand still on its way (the drift's gain rising,
+a hesitation) implies a point between itself and the goal. So, given goal ``g_k``, the hand's
+mean velocity over the last ``evidence_s`` seconds is modelled as ``u e_k + noise``: ``e_k`` the
+unit vector from the hand to ``g_k``, the speed ``u`` uniform on ``[0, theta |g_k - X|]``
+(with probability 0.1 on four times that, for hands faster than a linear drift), and the noise
+isotropic Gaussian with the variance of a window mean of the hand's diffusion (estimated
+causally from squared second differences, robustly) plus ``speed_floor**2``, the wander of a
+hand that heads nowhere. Integrated over ``u`` the density is a difference of normal CDFs
+(:func:`log_evidence`). Three things follow from it:
+
+- motion toward a goal is evidence for it, and motion that noise explains is not (the floor
+  keeps slow tremor and postural sway from counting);
+- a hand at rest *at* a goal is evidence for that goal: only there is "no motion" the one speed
+  the goal allows, while a distant goal spreads its density over a wide range of speeds;
+- a hand at rest away from every goal is (almost) no evidence at all.
+
+Overlapping windows are not independent, so each step adds ``dt / evidence_s`` of its window's
+log-likelihood. Steps the jump detector flags are left out of the window (a jump is not
+motion toward anything). The goal may change at any time: a hidden Markov model with a switch
+rate ``hazard`` (1/s) to a uniformly drawn goal (its forward filter, O(K) per step) bounds the
+confidence and lets the belief move on after a switch. ``evidence_s``, ``speed_floor`` and
+``hazard`` were chosen on validation cohorts (seeds other than the study's) and on real recorded
+hand motion; the result is calibrated on the study cohort (README: expected calibration error).
+
+The strategy's label ``index`` moves to another goal only when that goal is the most probable
+and holds more than half the probability (it starts at the goal nearest the hand), so three
+nearly equal probabilities do not flip it. :class:`GoalBelief` is the per-sample core that the
+offline :class:`psychic.GoalTracker` and the streaming :class:`psychic.OnlineInference` share;
+:func:`belief_track` runs it over a whole record.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any, NamedTuple
+
+import numpy as np
+from scipy.special import log_ndtr, logsumexp
+
+from .settle import SortedWindow
+
+__all__ = ["BeliefTrack", "GoalBelief", "GoalEvidence", "belief_track", "log_evidence"]
+
+_TAIL, _TAIL_FACTOR = 0.1, 4.0  # the share of hands faster than a linear drift, and how much
+_CHI2_1_MEDIAN = 0.454936423119572  # median of chi-square with 1 dof: sigma^2 from a median
+_MIN_EVIDENCE = 3  # second differences seen before motion counts as evidence
+_MIN_NOISE = 5  # ... and before their median is the noise (until then the floor alone)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _log_ndtr_diff(hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
+    """``log(Phi(hi) - Phi(lo))`` for ``hi > lo``, accurate in both tails."""
+    flip = lo > 0  # both in the upper tail: use the survival functions
+    a = np.where(flip, log_ndtr(-lo), log_ndtr(hi))
+    b = np.where(flip, log_ndtr(-hi), log_ndtr(lo))
+    return a + np.log(-np.expm1(np.minimum(b - a, -1e-300)))
+
+
+def _log_segment(v_par: np.ndarray, v_perp2: np.ndarray, c: np.ndarray, s: float) -> np.ndarray:
+    """Log density (K,) of a velocity whose component along each goal's direction is ``v_par``
+    and whose squared rest is ``v_perp2``, under ``u e_k + N(0, s^2 I)``, ``u ~ U[0, c_k]``; the
+    constants shared by every goal are left out."""
+    point = c <= 1e-6 * s  # the goal is (about) where the hand is: no motion allowed
+    cc = np.where(point, 1.0, c)
+    spread = _log_ndtr_diff(v_par / s, (v_par - cc) / s) - np.log(cc)
+    still = -0.5 * (v_par / s) ** 2 - _HALF_LOG_2PI - math.log(s)
+    return np.where(point, still, spread) - 0.5 * v_perp2 / s**2
+
+
+def log_evidence(x: np.ndarray, v: np.ndarray, s: float, goals: np.ndarray, theta: float) -> np.ndarray:
+    """Log-likelihood (K,) of the window mean velocity ``v`` (D,) (m/s) of a hand at ``x`` (D,)
+    (m) under each known goal (K, D), with noise ``s`` (m/s) and drift rate ``theta`` (1/s);
+    module docstring. Only differences between goals are meaningful."""
+    r = goals - x
+    dist = np.linalg.norm(r, axis=1)
+    e = np.divide(r, dist[:, None], out=np.zeros_like(r), where=dist[:, None] > 0)
+    v_par = e @ v
+    v_perp2 = np.maximum(float(v @ v) - v_par**2, 0.0)
+    c = theta * dist
+    near = _log_segment(v_par, v_perp2, c, s)
+    fast = _log_segment(v_par, v_perp2, _TAIL_FACTOR * c, s)
+    return np.logaddexp(math.log1p(-_TAIL) + near, math.log(_TAIL) + fast)
+
+
+class GoalEvidence(NamedTuple):
+    """One reading of :class:`GoalBelief`: ``probs`` (K,) the calibrated goal probabilities,
+    ``index`` the label (-1 without known goals), ``velocity`` (D,) the window mean velocity
+    (m/s, jump steps left out) and ``reach`` (m) how far ahead of the hand the operator model
+    allows a goal: ``max(|velocity|, speed_floor) / theta``."""
+
+    probs: np.ndarray
+    index: int
+    velocity: np.ndarray
+    reach: float
+
+
+class GoalBelief:
+    """The per-sample goal belief (module docstring): ``reset()``, then ``start(x)`` with the first
+    hand position and ``update(x, d, dt, jump)`` after each step.
+
+    Parameters
+    ----------
+    goals : (K, D) or None
+        Known goals (m); None or K = 0 gives empty probabilities.
+    n_axes : int
+        D.
+    theta : float
+        Drift rate (1/s) of the linear drift that turns a velocity into the goal it implies.
+    hazard : float
+        Rate (1/s) at which the operator may switch to another goal.
+    evidence_s : float
+        Window (s) of the mean velocity; each step adds ``dt / evidence_s`` of its evidence.
+    speed_floor : float
+        Wander (m/s) of a hand that heads nowhere, added in quadrature to the noise.
+    history : int
+        Second differences per axis kept for the robust noise estimate.
+    """
+
+    def __init__(
+        self,
+        goals: np.ndarray | None,
+        n_axes: int,
+        *,
+        theta: float = 4.0,
+        hazard: float = 1.0,
+        evidence_s: float = 0.25,
+        speed_floor: float = 0.05,
+        history: int = 200,
+    ) -> None:
+        self.goals = np.zeros((0, n_axes)) if goals is None else goals
+        self.n_axes, self.theta, self.hazard = n_axes, theta, hazard
+        self.evidence_s, self.speed_floor, self.history = evidence_s, speed_floor, history
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream."""
+        k = self.goals.shape[0]
+        self._logp = np.full(k, -math.log(k)) if k else np.zeros(0)
+        self._steps: deque[tuple[float, float, np.ndarray]] = deque()  # (end time, dt, d)
+        self._sum = np.zeros(self.n_axes)
+        self._time = 0.0
+        self._noise = [SortedWindow(self.history) for _ in range(self.n_axes)]
+        self._prev: tuple[np.ndarray, float] | None = None  # the last non-jump step
+        self._t = 0.0
+        self.index = -1
+
+    def _reading(self, velocity: np.ndarray) -> GoalEvidence:
+        reach = max(math.sqrt(float(velocity @ velocity)), self.speed_floor) / self.theta
+        return GoalEvidence(np.exp(self._logp), self.index, velocity, reach)
+
+    def start(self, x: np.ndarray) -> GoalEvidence:
+        """The first sample: the prior, labelled with the goal nearest the hand."""
+        if self.goals.shape[0]:
+            self.index = int(np.argmin(np.sum((self.goals - x) ** 2, axis=1)))
+        return self._reading(np.zeros(self.n_axes))
+
+    def noise_variance(self) -> float:
+        """The hand's diffusion sigma^2 (m^2/s), averaged over axes (0 until it is known)."""
+        if len(self._noise[0]) < _MIN_NOISE:
+            return 0.0
+        return float(np.mean([w.median_mad()[0] for w in self._noise])) / _CHI2_1_MEDIAN
+
+    def update(self, x: np.ndarray, d: np.ndarray, dt: float, jump: bool) -> GoalEvidence:
+        """The hand at ``x`` (D,) (m) after the step ``d`` (D,) of ``dt`` seconds; ``jump``: the
+        jump detector flagged the step on some axis."""
+        self._t += dt
+        if not jump:
+            if self._prev is not None:  # var(d_i - d_{i-1}) = sigma^2 (dt_i + dt_{i-1})
+                q = (d - self._prev[0]) ** 2 / (dt + self._prev[1])
+                for a, w in enumerate(self._noise):
+                    w.push(float(q[a]))
+            self._prev = (d, dt)
+            self._steps.append((self._t, dt, d))
+            self._sum += d
+            self._time += dt
+        # The window holds the steps that end within the last evidence_s seconds (the latest
+        # non-jump step at least), whether or not the newest step was a jump.
+        while len(self._steps) > 1 and self._steps[0][0] <= self._t - self.evidence_s + 1e-9:
+            _, old_dt, old = self._steps.popleft()
+            self._sum -= old
+            self._time -= old_dt
+        velocity = self._sum / self._time if self._time > 0 else np.zeros(self.n_axes)
+        k = self.goals.shape[0]
+        if not k:
+            return self._reading(velocity)
+        h = -math.expm1(-self.hazard * dt)  # a switch within the step
+        logp = np.logaddexp(math.log1p(-h) + self._logp, math.log(h / k))
+        if self._time > 0 and len(self._noise[0]) >= _MIN_EVIDENCE:
+            s = math.sqrt(self.noise_variance() / self._time + self.speed_floor**2)
+            weight = min(dt / self.evidence_s, 1.0)
+            logp = logp + weight * log_evidence(x, velocity, s, self.goals, self.theta)
+        self._logp = logp - logsumexp(logp)
+        best = int(np.argmax(self._logp))
+        if best != self.index and self._logp[best] > math.log(0.5):
+            self.index = best
+        return self._reading(velocity)
+
+
+class BeliefTrack(NamedTuple):
+    """:class:`GoalBelief` over a record: ``probs`` (T, K), ``index`` (T,), ``velocity`` (T, D)
+    (m/s) and ``reach`` (T,) (m), one row per sample."""
+
+    probs: np.ndarray
+    index: np.ndarray
+    velocity: np.ndarray
+    reach: np.ndarray
+
+
+def belief_track(x: np.ndarray, dt: np.ndarray, jumps: np.ndarray, goals: Any, **params: Any) -> BeliefTrack:
+    """Run :class:`GoalBelief` (``params`` its keyword parameters) over positions ``x`` (T, D)
+    (m) with steps ``dt`` (T-1,) (s) and jump flags ``jumps`` (T-1, D)."""
+    n, dim = x.shape
+    core = GoalBelief(goals, dim, **params)
+    rows = [core.start(x[0])]
+    d = np.diff(x, axis=0)
+    flagged = np.any(jumps, axis=1)
+    rows += [core.update(x[i + 1], d[i], float(dt[i]), bool(flagged[i])) for i in range(n - 1)]
+    k = core.goals.shape[0]
+    return BeliefTrack(
+        np.array([r.probs for r in rows]).reshape(n, k),
+        np.array([r.index for r in rows]),
+        np.array([r.velocity for r in rows]),
+        np.array([r.reach for r in rows]),
+    )

@@ -1,0 +1,91 @@
+"""The SINDy drift of :class:`psychic.OnlineInference`, refitted from running sums at O(p²) per step.
+
+Per axis the normal equations of the library ``Θ(x_a, g_a)`` (goal as control input) against
+``d_a / dt`` are accumulated (:class:`psychic._ssr.NormalEquations` for degree >= 3, which also
+keeps a QR factor) and pysindy's SSR is run on them (:func:`psychic._ssr_batch.ssr_normal_many`):
+the coefficients equal a pysindy SSR fit on the same prefix (to rounding) without touching
+past samples. The same sums weighted by ``dt²`` and split by the jump flags give the residual
+power of the current fit on the calm and on the jump steps, from which the stream's diffusion
+and jump variance follow.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ._ssr import NormalEquations, polynomial_features, ssr_normal
+from ._ssr_batch import ssr_normal_many
+
+__all__ = ["StreamingSindy"]
+
+
+class StreamingSindy:
+    """Running SINDy sums of a stream with ``n_axes`` axes and library ``powers`` (p, 2)
+    (module docstring); ``coef`` (D, p) the latest coefficients, ``ssr`` the SSR arguments."""
+
+    def __init__(self, n_axes: int, powers: np.ndarray, degree: int, ssr: dict[str, Any]) -> None:
+        d, p = n_axes, powers.shape[0]
+        self.powers, self.degree, self.ssr = powers, degree, ssr
+        # Degree <= 2: the sums of all axes as one batch (ssr_normal_many). Degree >= 3 also
+        # keeps each axis's QR factor (NormalEquations), whose unbias step stays as accurate as
+        # pysindy's lstsq where the sums alone would lose cond(Θ_S)².
+        self._ne = [NormalEquations(p, factor=True) for _ in range(d)] if degree >= 3 else None
+        self._gram = np.zeros((d, p, p))
+        self._rhs = np.zeros((d, p))
+        self._yy = np.zeros(d)
+        self._n = 0
+        self._res = [(np.zeros((d, p, p)), np.zeros((d, p)), np.zeros(d)) for _ in range(2)]
+        self.coef = np.zeros((d, p))
+
+    def features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Library rows (D, p) of (x_a, g_a), bit-identical to pysindy's products."""
+        if self.degree <= 2:  # pow with exponent <= 2 is exact: x**2 == x*x, x**1 * g**1 == x*g
+            return x[:, None] ** self.powers[:, 0] * g[:, None] ** self.powers[:, 1]
+        return polynomial_features(x, g, self.powers)
+
+    def add(self, theta: np.ndarray, y: np.ndarray, dt: float, jump: np.ndarray) -> None:
+        """Add one step: library rows ``theta`` (D, p) at its start, velocity ``y`` (D,) (m/s)
+        over ``dt`` seconds, jump flags ``jump`` (D,)."""
+        if self._ne is not None:
+            for a, ne in enumerate(self._ne):
+                ne.update(theta[a], y[a])
+        outer = theta[:, :, None] * theta[:, None, :]
+        self._gram += outer
+        self._rhs += theta * y[:, None]
+        self._yy += y * y
+        self._n += 1
+        # The same sums weighted by dt², split by the jump flags (0: calm steps, 1: jumps):
+        # the residual power sum(e²) = sum(dt² (y - θ·w)²) of the current fit, in O(p²).
+        for k, sel in enumerate((~jump, jump)):
+            w2 = np.where(sel, dt * dt, 0.0)
+            gram, rhs, yy = self._res[k]
+            gram += w2[:, None, None] * outer
+            rhs += (w2 * y)[:, None] * theta
+            yy += w2 * y * y
+
+    def refit(self) -> None:
+        """Re-select the coefficients by SSR on the sums (no-op with fewer steps than terms)."""
+        if self._n <= self.powers.shape[0]:
+            return  # fewer samples than library terms
+        # An axis whose library still has an all-zero column (a goal coordinate of exactly 0 so
+        # far) waits: column normalisation would divide by zero (pysindy returns NaN there).
+        ok = np.all(np.einsum("app->ap", self._gram) > 0, axis=1)
+        if not ok.any():
+            return
+        if self._ne is not None:
+            for a in np.flatnonzero(ok):
+                ne = self._ne[a]
+                self.coef[a] = ssr_normal(ne.gram, ne.rhs, ne.yy, ne.n, factor=ne.factor, **self.ssr)
+            return
+        self.coef[ok] = ssr_normal_many(self._gram[ok], self._rhs[ok], self._yy[ok], self._n, **self.ssr)
+
+    def residual_power(self) -> tuple[np.ndarray, np.ndarray]:
+        """``sum(e²)`` (D,) (m²) of the current fit over the calm steps and over the jump steps."""
+        w = self.coef
+        calm, jumps = (
+            np.maximum(yy - 2.0 * np.einsum("ap,ap->a", w, rhs) + np.einsum("ap,apq,aq->a", w, gram, w), 0.0)
+            for gram, rhs, yy in self._res
+        )
+        return calm, jumps
