@@ -20,7 +20,7 @@ import numpy as np
 
 from .config import MPCConfig
 
-__all__ = ["NO_JUMP", "Arbitration", "JumpMemory", "arbitration", "confidence_ramp"]
+__all__ = ["NO_JUMP", "Arbitration", "JumpMemory", "arbitration", "confidence_ramp", "goal_probabilities"]
 
 
 class JumpMemory(NamedTuple):
@@ -78,6 +78,16 @@ def _none(reason: str, memory: JumpMemory, confidence: float = 0.0) -> Arbitrati
     return Arbitration(0.0, None, confidence, 0.0, 1.0, 1.0, 1.0, reason, memory)
 
 
+def goal_probabilities(belief: Any) -> Any:
+    """The belief's probabilities over the known goals: its calibrated ``goal_probs`` (K,) when it
+    has them (non-empty), else its ``goal_weights`` (eq 13's proximity weights, which rank the
+    goals)."""
+    probs = getattr(belief, "goal_probs", None)
+    if probs is None or np.size(probs) == 0:
+        return getattr(belief, "goal_weights", ())
+    return probs
+
+
 def _jump_memory(belief: Any, config: MPCConfig, memory: JumpMemory, t_belief: float) -> JumpMemory:
     """The memory after ``belief``: a jump flagged at a newer time replaces or deepens it."""
     jump = _finite(getattr(belief, "jump", None), config.n_axes)
@@ -99,7 +109,7 @@ def _confidence(belief: Any, config: MPCConfig, settled: float) -> tuple[float, 
             return (settled if math.isfinite(settled) else 0.0), 0.0, "discovered goal not settled"
         return settled, confidence_ramp(settled, config.disc_settled, 1.0), ""
     try:
-        weights = np.asarray(getattr(belief, "goal_weights", ()), dtype=float).reshape(-1).tolist()
+        weights = np.asarray(goal_probabilities(belief), dtype=float).reshape(-1).tolist()
     except (TypeError, ValueError):
         weights = []
     if not weights or not all(math.isfinite(w) for w in weights):
@@ -118,6 +128,7 @@ def arbitration(
     config: MPCConfig,
     *,
     hand: np.ndarray | None = None,
+    robot: np.ndarray | None = None,
     memory: JumpMemory = NO_JUMP,
     t: float | None = None,
 ) -> Arbitration:
@@ -126,13 +137,18 @@ def arbitration(
     Parameters
     ----------
     belief : psychic.Belief or None
-        Read: ``goal`` (D,), ``goal_index``, ``goal_weights`` (K,), ``jump`` (D,),
+        Read: ``goal`` (D,), ``goal_index``, ``goal_probs`` (K,) when it has them (else
+        ``goal_weights`` (K,)), ``jump`` (D,),
         ``synchronous``, ``settled`` (in [0, 1]), ``velocity`` (D,) (m/s) and ``t`` (s).
         None, or a belief whose goal or weights are not finite, gives alpha = 0.
     config : MPCConfig
     hand : (D,), optional
-        The current hand position (m) for the yield test; without it the hand's direction to
-        the goal is unknown and the operator is not taken to move against it.
+        The current hand position (m) for the yield test; without it (and without ``robot``)
+        the direction to the goal is unknown and the operator is not taken to move against it.
+    robot : (D,), optional
+        The robot's position (m). When given, the yield test measures the hand's motion against
+        the direction from the robot to the goal: the operator steers the robot, so a hand
+        moving against where the assistance takes the robot opposes it, wherever the hand is.
     memory : JumpMemory
         The previous call's ``memory``: the jump-recovery state.
     t : float, optional
@@ -158,7 +174,8 @@ def arbitration(
       jump keeps the larger of its depth and what is left of the previous one.
     - **Motion**: ``1 - motion_depth (1 - settled) min(|velocity| / fast_speed, 1)``: an
       unsettled, fast hand is still deciding.
-    - **Yield**: with c the cosine between the hand's velocity and its direction to the goal,
+    - **Yield**: with c the cosine between the hand's velocity and the direction to the goal
+      (from the robot when ``robot`` is given, else from the hand),
       ``1 - max(-c, 0) min(|velocity| / yield_speed, 1)``: moving away from the goal yields.
     """
     if belief is None:
@@ -193,9 +210,11 @@ def arbitration(
     motion_factor = 1.0 - config.motion_depth * unsettled * min(speed / config.fast_speed, 1.0)
 
     yield_factor = 1.0
-    hand_list = _finite(hand, d) if hand is not None else None
-    if hand_list is not None and velocity is not None and speed > 0:
-        to_goal = [gi - hi for gi, hi in zip(goal_list, hand_list, strict=True)]
+    origin = _finite(robot, d) if robot is not None else None
+    if origin is None:
+        origin = _finite(hand, d) if hand is not None else None
+    if origin is not None and velocity is not None and speed > 0:
+        to_goal = [gi - hi for gi, hi in zip(goal_list, origin, strict=True)]
         dist = math.sqrt(sum(x * x for x in to_goal))
         if dist > 0:
             cos = sum(a * b for a, b in zip(velocity, to_goal, strict=True)) / (speed * dist)

@@ -20,7 +20,7 @@ import numpy as np
 from psychic._validation import as_array
 from psychic.exceptions import ValidationError
 
-from .arbitration import NO_JUMP, Arbitration
+from .arbitration import NO_JUMP, Arbitration, goal_probabilities
 from .base import Controller, no_assistance
 from .config import MPCConfig
 from .gate import Proposal
@@ -71,8 +71,9 @@ def _goal_of(belief: Any, config: MPCConfig) -> np.ndarray | None:
 
 
 def _weights_of(belief: Any) -> np.ndarray | None:
+    """The belief's goal probabilities (``goal_probs`` when it has them, else ``goal_weights``)."""
     try:
-        w = np.asarray(getattr(belief, "goal_weights", ()), dtype=float).reshape(-1)
+        w = np.asarray(goal_probabilities(belief), dtype=float).reshape(-1)
     except (TypeError, ValueError):
         return None
     return w if w.size and np.all(np.isfinite(w)) and np.all(w >= 0) else None

@@ -8,6 +8,7 @@ seconds throughout.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from numbers import Real
 from typing import Any
@@ -47,10 +48,35 @@ class MPCConfig:
     track_weight : float
         w, weight (1/m²) of the squared distance to the operator's predicted hand per step.
     track_var_scale : float
-        s (m²): the tracking weight at step k is ``w s / (s + var_k)`` per axis, ``var_k`` the
-        operator rollout's predicted variance: the prediction is trusted less further out.
+        s (m²): the trust in the predicted hand at step k is ``s / (s + max(var_k, mse_k))`` per
+        axis, ``var_k`` the rollout's predicted variance and ``mse_k`` the mean squared error its
+        past k-step predictions made (:class:`~psychic.control.trust.RolloutTrust`); where the
+        prediction is not trusted the latest hand sample is tracked instead.
+    trust_prior_var : float
+        mse_k (m²) before any prediction has been scored: the model earns trust by predicting.
+    trust_memory_s : float
+        Time constant (s) of the exponentially weighted prediction errors.
     goal_weight : float
-        Q (1/m²): the goal term is ``alpha Q ||p_k - g*||²``.
+        Q (1/m²): the goal term is ``alpha Q ||p_k - g_k||²``, g_k the assist point.
+    assist_radius : float
+        r (m): the assist point of step k is the goal g* when it lies within r of the operator's
+        (trusted, predicted) hand, else the point r from the hand toward g*: far from the goal
+        the pull is bounded (as a Huber cost-to-go's gradient), so the robot strays at most r
+        from the operator on the goal's account. ``inf`` pulls toward g* itself.
+    assist_speed : float
+        v (m/s): the radius grows along the horizon, ``r + v k dt`` at step k, so the assist
+        points move toward the goal at v (a velocity the assistance adds, as hindsight
+        optimisation's does) while the first step stays within about r of the operator.
+    assist_snap : float
+        s (m): a goal within s of the operator's hand pulls all the way to itself; the pull
+        tapers linearly from s (at distance s) to r (at ``2 s - r``) beyond
+        (:func:`~psychic.control.qp.assist_points`). 0: the radius alone.
+    fixed_hessian : bool
+        True: the MPC tracks the one arbitrated reference ``c_k`` with the fixed weight ``w``
+        (``track_weight``), so the QP's ``P`` never changes and OSQP never refactorises; False:
+        the weight is ``w + alpha Q``, the goal and tracking terms exactly as written (``P``
+        changes with alpha). Both have the same minimiser up to the scale of the position
+        terms against R and S (:func:`~psychic.control.qp.arbitrated_reference`).
     accel_weight, jerk_weight : float
         R and S: ``R ||a_k||²`` and ``S ||a_k - a_{k-1}||²`` ((s²/m)²).
     alpha_max : float
@@ -100,19 +126,25 @@ class MPCConfig:
     workspace: Any = None
     track_weight: float = 1.0
     track_var_scale: float = 2.5e-4
-    goal_weight: float = 4.0
-    accel_weight: float = 1e-4
-    jerk_weight: float = 1e-4
+    trust_prior_var: float = 0.01
+    trust_memory_s: float = 0.5
+    goal_weight: float = 60.0
+    assist_radius: float = 0.04
+    assist_speed: float = 0.0
+    assist_snap: float = 0.15
+    fixed_hessian: bool = True
+    accel_weight: float = 3e-4
+    jerk_weight: float = 3e-4
     alpha_max: float = 0.7
     confidence: str = "margin"
-    confidence_ramp: tuple[float, float] = (0.2, 0.6)
-    jump_depth: float = 0.5
-    sync_jump_depth: float = 1.0
-    jump_recovery_s: float = 0.5
-    motion_depth: float = 0.3
+    confidence_ramp: tuple[float, float] = (0.1, 0.4)
+    jump_depth: float = 0.2
+    sync_jump_depth: float = 0.6
+    jump_recovery_s: float = 0.3
+    motion_depth: float = 0.15
     fast_speed: float = 0.5
-    yield_speed: float = 0.1
-    disc_settled: float = 0.5
+    yield_speed: float = 0.12
+    disc_settled: float = 0.85
     track_kp: float = 40.0
     track_kd: float = 12.65
     eps_abs: float = 1e-5
@@ -132,22 +164,32 @@ class MPCConfig:
         as_int(name("horizon"), self.horizon, minimum=2)
         as_int(name("max_iter"), self.max_iter, minimum=1)
         positive = (
-            "dt", "max_speed", "max_accel", "max_jerk", "track_var_scale", "accel_weight",
+            "dt", "max_speed", "max_accel", "max_jerk", "track_var_scale", "trust_prior_var",
+            "trust_memory_s", "accel_weight",
             "jump_recovery_s", "fast_speed", "yield_speed", "track_kp", "track_kd", "eps_abs",
             "deadline_s", "stale_after_s",
         )  # fmt: skip
         for f in positive:
             object.__setattr__(self, f, as_positive(name(f), getattr(self, f)))
-        for f in ("track_weight", "goal_weight", "jerk_weight", "eps_rel", "bound_tol"):
+        zero_ok = (
+            "track_weight", "goal_weight", "assist_speed", "assist_snap", "jerk_weight", "eps_rel",
+            "bound_tol",
+        )  # fmt: skip
+        for f in zero_ok:
             object.__setattr__(self, f, as_positive(name(f), getattr(self, f), allow_zero=True))
+        radius = self.assist_radius
+        if not (isinstance(radius, Real) and not isinstance(radius, bool) and float(radius) == math.inf):
+            radius = as_positive(name("assist_radius"), radius)
+        object.__setattr__(self, "assist_radius", float(radius))
         fractions = ("alpha_max", "jump_depth", "sync_jump_depth", "motion_depth", "disc_settled")
         for f in fractions:
             object.__setattr__(self, f, as_fraction(name(f), getattr(self, f)))
         if self.disc_settled >= 1.0:
             raise ValidationError(f"{name('disc_settled')}: expected a number in [0, 1), got 1")
         as_choice(name("confidence"), self.confidence, CONFIDENCE_RULES)
-        if not isinstance(self.polish, bool):
-            raise ValidationError(f"{name('polish')}: expected a bool, got {self.polish!r}")
+        for f in ("polish", "fixed_hessian"):
+            if not isinstance(getattr(self, f), bool):
+                raise ValidationError(f"{name(f)}: expected a bool, got {getattr(self, f)!r}")
         if not isinstance(self.accept_inaccurate, bool):
             raise ValidationError(
                 f"{name('accept_inaccurate')}: expected a bool, got {self.accept_inaccurate!r}"

@@ -31,7 +31,7 @@ from .arbitration import Arbitration
 from .command import Command
 from .config import MPCConfig
 from .inputs import StepInput
-from .limits import brake_command, clip_command, integrate, operator_command, sane
+from .limits import brake_command, clip_command, constant_accel, integrate, operator_command, sane
 
 __all__ = ["Gate", "Proposal"]
 
@@ -186,4 +186,4 @@ class Gate:
                 pk, vk, u_last = pk + vk * dt + 0.5 * dt**2 * uk, vk + uk * dt, uk
                 out[k + 1] = pk
             return out
-        return integrate(p, v, np.repeat(u[None, :], n, axis=0), dt)
+        return constant_accel(p, v, u, n, dt)

@@ -26,7 +26,7 @@ class StepInput(NamedTuple):
 
     ``p``, ``v`` (D,) the robot state (zeros when ``state_ok`` is False); ``hand`` (D,) the hand
     when ``hand_ok`` (present, finite, sane and fresh), else None; ``belief`` as given; ``t``
-    now (s) or NaN when unknown.
+    now (s) or NaN when unknown; ``hand_t`` the hand sample's time stamp (s), NaN when unknown.
     """
 
     p: np.ndarray
@@ -37,6 +37,7 @@ class StepInput(NamedTuple):
     hand_fault: str
     belief: Any
     t: float
+    hand_t: float = float("nan")
 
 
 def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -100,4 +101,4 @@ def read_inputs(
             h, fault = None, "not finite or insane"
         elif math.isfinite(now) and math.isfinite(stamp) and now - stamp > config.stale_after_s:
             h, fault = None, f"stale ({now - stamp:.3g} s old)"
-    return StepInput(p, v, state_ok, h, h is not None, fault, belief, now)
+    return StepInput(p, v, state_ok, h, h is not None, fault, belief, now, stamp)

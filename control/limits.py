@@ -20,7 +20,10 @@ import numpy as np
 
 from .config import MPCConfig
 
-__all__ = ["SANE_MAGNITUDE", "brake_command", "clip_command", "integrate", "operator_command", "sane"]
+__all__ = [
+    "SANE_MAGNITUDE", "brake_command", "clip_command", "constant_accel", "integrate", "operator_command",
+    "sane",
+]  # fmt: skip
 
 #: Largest magnitude accepted from a sensor or a solver (metres, m/s, m/s²). OSQP's
 #: infeasibility certificates come back as ~2.1e9; nothing near that is a real state.
@@ -31,7 +34,8 @@ def sane(x: np.ndarray | None) -> bool:
     """Finite and within :data:`SANE_MAGNITUDE` (NaN fails the comparison)."""
     if x is None:
         return False
-    x = np.asarray(x)
+    if type(x) is not np.ndarray:
+        x = np.asarray(x)
     return x.size == 0 or bool(np.abs(x).max() <= SANE_MAGNITUDE)
 
 
@@ -78,12 +82,26 @@ def brake_command(v: np.ndarray, config: MPCConfig) -> np.ndarray:
 
 
 def integrate(p0: np.ndarray, v0: np.ndarray, accels: np.ndarray, dt: float) -> np.ndarray:
-    """Positions (K+1, D) of the double integrator from ``p0``, ``v0`` under ``accels`` (K, D)."""
-    out = np.empty((accels.shape[0] + 1, p0.shape[0]))
-    out[0] = p = p0
-    v = v0
-    for k, a in enumerate(accels):
-        p = p + v * dt + 0.5 * dt**2 * a
-        v = v + a * dt
-        out[k + 1] = p
+    """Positions (K+1, D) of the double integrator from ``p0``, ``v0`` under ``accels`` (K, D).
+
+    ``p_{k+1} = p_k + v_k dt + a_k dt²/2`` and ``v_{k+1} = v_k + a_k dt``, summed in closed form
+    (cumulative sums instead of a Python loop over the steps).
+    """
+    k = accels.shape[0]
+    out = np.empty((k + 1, p0.shape[0]))
+    out[0] = p0
+    if k:
+        dv = np.cumsum(accels * dt, axis=0)  # v_{k+1} - v_0
+        v_before = np.empty_like(dv)  # v_k at the start of each step
+        v_before[0] = v0
+        v_before[1:] = v0 + dv[:-1]
+        np.cumsum(v_before * dt + (0.5 * dt * dt) * accels, axis=0, out=out[1:])
+        out[1:] += p0
     return out
+
+
+def constant_accel(p0: np.ndarray, v0: np.ndarray, u: np.ndarray, n_steps: int, dt: float) -> np.ndarray:
+    """Positions (K+1, D) under the acceleration ``u`` held for ``n_steps`` steps of ``dt``:
+    ``p0 + t v0 + t² u / 2`` at ``t = k dt`` (what :func:`integrate` gives for constant input)."""
+    t = np.arange(n_steps + 1) * dt
+    return p0 + t[:, None] * v0 + (0.5 * t * t)[:, None] * u

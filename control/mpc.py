@@ -7,12 +7,29 @@
 1. rolls the hand forward from its latest sample toward the belief's goal (mean and variance);
    with the belief's online model when it shares the built structure (its coefficients are an
    input of the function), else with the model the MPC was built with;
-2. sets the tracking weights from the rollout's variance and alpha from :func:`arbitration`;
-3. updates OSQP's vectors and ``P``'s values (never its pattern, never a new setup), warm
-   starts from the previous solution shifted by one step, and solves under the deadline;
-4. hands the solution to the gate (finite, sane, within the constraints, else a fallback).
+2. trusts that prediction per step and axis as far as its variance and the errors its past
+   predictions made allow, and not beyond where it leaves the workspace
+   (:class:`~psychic.control.trust.RolloutTrust`); where it is not trusted, the latest hand
+   sample is tracked instead;
+3. takes alpha and the assisted goal from :func:`~psychic.control.arbitration.arbitration` and
+   forms the one reference ``c_k`` (:func:`~psychic.control.qp.arbitrated_reference`): the
+   trusted hand pulled toward the goal, at most ``assist_radius`` far from the goal and all the
+   way within ``assist_snap`` of it;
+4. updates OSQP's vectors (``q``, ``l``, ``u``; with ``fixed_hessian`` never ``P``, so OSQP never
+   refactorises), warm starts from the previous solution shifted by one step, and solves under
+   the deadline;
+5. hands the solution to the gate (finite, sane, within the constraints, else a fallback).
 
-Because the hand's rollout does not depend on the robot's input, the problem is a convex QP.
+The cost it minimises, with ``fixed_hessian`` (the default), is
+
+    sum_{k=1..N} w ||p_k - c_k||² + sum_{k=0..N-1} R ||a_k||² + S ||a_k - a_{k-1}||²,
+
+``c_k = (w h'_k + alpha Q g_k) / (w + alpha Q)``, ``h'_k = tau_k ĥ_k + (1 - tau_k) h``: the
+minimiser of ``w tau_k ||p_k - ĥ_k||² + w (1 - tau_k) ||p_k - h||² + alpha Q ||p_k - g_k||²``
+over the positions, the position terms weighted by ``w`` instead of ``w + alpha Q`` against the
+acceleration and jerk terms (``fixed_hessian=False`` weighs them by ``w + alpha Q``: the terms
+exactly as written, with ``P`` changing with alpha). Because the hand's rollout does not depend
+on the robot's input, the problem is a convex QP.
 """
 
 from __future__ import annotations
@@ -31,8 +48,20 @@ from .gate import Proposal
 from .inputs import StepInput
 from .limits import sane
 from .operator_dynamics import OperatorDynamics
-from .qp import QPData, QPStructure, build_qp, qp_data, split_solution, track_weights, violation
+from .qp import (
+    QPData,
+    QPStructure,
+    arbitrated_reference,
+    assist_points,
+    assist_radii,
+    build_qp,
+    qp_data,
+    split_solution,
+    trusted_hand,
+    violation,
+)
 from .solver import OSQPSolver
+from .trust import RolloutTrust
 
 __all__ = ["LastProblem", "SharedControlMPC"]
 
@@ -60,6 +89,7 @@ class SharedControlMPC(Controller):
     ----------
     qp : QPStructure — the fixed QP.
     dynamics : OperatorDynamics — the operator rollout.
+    trust : RolloutTrust — the measured errors of its past rollouts.
     last_problem : LastProblem or None — the last step's QP data and solution (for tests and
         the reference solve).
     """
@@ -80,10 +110,15 @@ class SharedControlMPC(Controller):
         self.qp: QPStructure = build_qp(config)
         self._solver = OSQPSolver(self.qp, config)
         self._lo, self._hi = config.workspace_lo, config.workspace_hi
+        self._weights = np.full((config.horizon, config.n_axes), config.track_weight)
+        self._A_csr = self.qp.A.tocsr()
+        self.trust = self._trust = RolloutTrust(config)
+        self._radius = assist_radii(config)
         super().__init__(config)
 
     def _reset(self) -> None:
         self._memory = NO_JUMP
+        self._trust.reset()
         self._z: np.ndarray | None = None  # last accepted solution, for the warm start
         self._y: np.ndarray | None = None
         self.last_problem: LastProblem | None = None
@@ -103,7 +138,7 @@ class SharedControlMPC(Controller):
             return Proposal(None, None, None, None, "invalid_state", False, False, 0.0, math.inf,
                             no_assistance("invalid robot state"))  # fmt: skip
         if inp.hand_ok:
-            arb = arbitration(inp.belief, cfg, hand=inp.hand, memory=self._memory, t=inp.t)
+            arb = arbitration(inp.belief, cfg, hand=inp.hand, robot=inp.p, memory=self._memory, t=inp.t)
             self._memory = arb.memory
             goal = self._rollout_goal(inp)
             params = None
@@ -117,8 +152,11 @@ class SharedControlMPC(Controller):
                 var = np.zeros((n + 1, d))
                 followed = False
             rollout = mean
-            target = np.clip(mean[1:], self._lo, self._hi)
-            weights = track_weights(var[1:], cfg)
+            stamp = inp.hand_t if math.isfinite(inp.hand_t) else inp.t
+            self._trust.observe(stamp, inp.hand)
+            trust = self._trust.trust(mean, var)
+            self._trust.remember(stamp, mean)
+            target = trusted_hand(mean, trust, inp.hand)
         else:
             # no operator input: hold the current position, no assistance
             arb = no_assistance(f"no operator input (hand {inp.hand_fault})")
@@ -126,8 +164,14 @@ class SharedControlMPC(Controller):
                 self._memory = arbitration(inp.belief, cfg, memory=self._memory, t=inp.t).memory
             rollout = np.repeat(inp.p[None, :], n + 1, axis=0)
             target = rollout[1:]
-            weights = np.full((n, d), cfg.track_weight)
-        data = qp_data(self.qp, inp.p, inp.v, self.previous_command, target, weights, arb.alpha, arb.goal)
+        alpha, goal_qp = arb.alpha, arb.goal
+        if cfg.fixed_hessian:  # one reference, one fixed weight: P never changes
+            target = arbitrated_reference(target, alpha, goal_qp, cfg, self._radius)
+            alpha, goal_qp = 0.0, None
+        elif goal_qp is not None:
+            goal_qp = assist_points(target, goal_qp, self._radius, cfg.assist_snap)
+        weights = self._weights
+        data = qp_data(self.qp, inp.p, inp.v, self.previous_command, target, weights, alpha, goal_qp)
         if not self._solver.update(data):
             self.last_problem = LastProblem(data, None, "invalid_data")
             return Proposal(
@@ -141,7 +185,7 @@ class SharedControlMPC(Controller):
             self._z = self._y = None
             return Proposal(None, None, None, rollout, res.status, res.acceptable, res.inaccurate,
                             res.run_time, math.inf, arb, followed)  # fmt: skip
-        viol = violation(self.qp, data, z)
+        viol = violation(self.qp, data, z, self._A_csr)
         plan, _, accels = split_solution(self.qp, z, inp.p)
         ok = res.acceptable and viol <= cfg.bound_tol
         self._z, self._y = (z, res.y) if ok else (None, None)

@@ -34,8 +34,8 @@ import scipy.sparse as sp
 from .config import MPCConfig
 
 __all__ = [
-    "QPData", "QPStructure", "build_qp", "objective", "qp_data", "split_solution", "track_weights",
-    "violation",
+    "QPData", "QPStructure", "arbitrated_reference", "assist_points", "assist_radii", "build_qp", "objective",
+    "qp_data", "split_solution", "track_weights", "trusted_hand", "violation",
 ]  # fmt: skip
 
 
@@ -53,6 +53,8 @@ class QPStructure(NamedTuple):
     v_slice: slice
     a_slice: slice
     px_order: np.ndarray  # P.data[j] = values[px_order[j]], values = [p diag, a diag, a off-diag]
+    px_p_slots: np.ndarray  # the entries of P.data on the position diagonal ...
+    px_p_order: np.ndarray  # ... and the position (row-major k, d) each holds
     a_diag: np.ndarray  # the constant a-block diagonal values
     a_off: np.ndarray  # the constant a-block off-diagonal values
     row_p0: slice  # rows of the first position and velocity updates (hold p_0, v_0)
@@ -117,11 +119,13 @@ def build_qp(config: MPCConfig) -> QPStructure:
     px_order = P.data.astype(int) - 1
     values = np.concatenate([np.full(nd, 2.0 * config.track_weight), a_diag, a_off])
     P = sp.csc_matrix((values[px_order], P.indices.copy(), P.indptr.copy()), shape=(nz, nz))
+    px_p_slots = np.flatnonzero(px_order < nd)
+    px_p_order = px_order[px_p_slots]
     step = np.minimum(np.arange(n) + 1, n - 1)  # block row k takes row k+1; the last repeats
     within = (step[:, None] * d + np.arange(d)).ravel()
     shift_index = np.concatenate([within, nd + within, 2 * nd + within])
     return QPStructure(
-        d, n, dt, P, A, l, u, ps, vs, as_, px_order, a_diag, a_off,
+        d, n, dt, P, A, l, u, ps, vs, as_, px_order, px_p_slots, px_p_order, a_diag, a_off,
         slice(0, d), slice(nd, nd + d), slice(5 * nd, 5 * nd + d), config.goal_weight, S, shift_index,
     )  # fmt: skip
 
@@ -130,6 +134,82 @@ def track_weights(var: np.ndarray, config: MPCConfig) -> np.ndarray:
     """Tracking weights ``w s / (s + var)`` (N, D) from the rollout's variance ``var`` (N, D)."""
     s = config.track_var_scale
     return config.track_weight * s / (s + np.maximum(var, 0.0))
+
+
+def trusted_hand(rollout: np.ndarray, trust: np.ndarray, hand: np.ndarray) -> np.ndarray:
+    """``h'_k = tau_k ĥ_k + (1 - tau_k) h`` (N, D): the predicted hand ``rollout[1:]`` where it is
+    trusted (``trust`` (N, D) in [0, 1]), the latest hand sample ``hand`` (D,) where it is not."""
+    return hand + trust * (rollout[1:] - hand)
+
+
+def assist_radii(config: MPCConfig) -> np.ndarray:
+    """The assist radius of each step (N,): ``assist_radius + assist_speed k dt``, k = 1..N (m)."""
+    k = np.arange(1, config.horizon + 1)
+    return config.assist_radius + config.assist_speed * config.dt * k
+
+
+def _pull(step: np.ndarray, radius: np.ndarray, snap: float) -> tuple[np.ndarray, np.ndarray]:
+    """(pull, dist) (N,): the length of the assist along ``step`` (N, D) and the distance."""
+    dist = np.sqrt((step * step).sum(axis=1))
+    return np.minimum(dist, np.maximum(radius, 2.0 * snap - dist)), dist
+
+
+def assist_points(
+    target: np.ndarray, goal: np.ndarray, radius: np.ndarray | float, snap: float = 0.0
+) -> np.ndarray:
+    """The points (N, D) the goal term pulls the steps toward.
+
+    From the operator's (trusted, predicted) hand ``target[k]`` (N, D) at distance d from the
+    goal ``goal`` (D,), the point ``min(d, max(radius[k], 2 snap - d))`` (m) along the way to the
+    goal: all the way to the goal when it lies within ``snap`` (or ``radius[k]``) of the hand,
+    at most ``radius[k]`` from the hand when the goal is far (beyond ``2 snap - radius[k]``),
+    tapering linearly between. Far from the goal the pull is bounded, as a Huber cost-to-go's
+    gradient is: the robot never strays more than the radius from the operator on a goal's
+    account, and a wrong belief can only take it that far; near the goal the robot is taken to it.
+    """
+    step = goal - target
+    radius = np.broadcast_to(np.asarray(radius, dtype=float), (target.shape[0],))
+    if not np.all(np.isfinite(radius)):
+        return np.broadcast_to(goal, target.shape).copy()
+    pull, dist = _pull(step, radius, snap)
+    return target + (pull / np.maximum(dist, 1e-300))[:, None] * step
+
+
+def arbitrated_reference(
+    target: np.ndarray,
+    alpha: float,
+    goal: np.ndarray | None,
+    config: MPCConfig,
+    radius: np.ndarray | None = None,
+) -> np.ndarray:
+    """The one reference (N, D) the MPC tracks: ``c_k = (w h'_k + alpha Q g_k) / (w + alpha Q)``.
+
+    ``target`` is h' (:func:`trusted_hand`), ``g_k`` the assist point of step k
+    (:func:`assist_points` with the radii ``radius``, default :func:`assist_radii`, and
+    ``config.assist_snap``), ``w`` = ``config.track_weight``, ``Q`` = ``config.goal_weight``;
+    ``goal`` None (or alpha 0) gives ``c = h'``. For any points x_i with weights l_i,
+    ``sum_i l_i ||p - x_i||² = (sum_i l_i) ||p - c||² + const``, c their weighted mean, so
+    ``(w + alpha Q) ||p_k - c_k||²`` is ``w ||p_k - h'_k||² + alpha Q ||p_k - g_k||²`` up to a
+    constant, and with ``h'`` expanded,
+
+        w tau_k ||p_k - ĥ_k||² + w (1 - tau_k) ||p_k - h||² + alpha Q ||p_k - g_k||² + const.
+
+    The MPC with ``fixed_hessian`` weighs ``||p_k - c_k||²`` by ``w`` alone: the same minimiser
+    but for the scale of the position terms against the acceleration and jerk terms.
+    """
+    if goal is None or alpha <= 0:
+        return target
+    w, aq = config.track_weight, alpha * config.goal_weight
+    if w + aq <= 0:
+        return target
+    radius = assist_radii(config) if radius is None else radius
+    step = goal - target
+    if not np.isfinite(radius[0]):  # the goal itself
+        return target + (aq / (w + aq)) * step
+    pull, dist = _pull(step, radius, config.assist_snap)
+    # c = h' + beta (g_k - h'), beta = alpha Q / (w + alpha Q), g_k - h' = (pull / dist) step
+    scale = (aq / (w + aq)) * pull / np.maximum(dist, 1e-300)
+    return target + scale[:, None] * step
 
 
 def qp_data(
@@ -151,28 +231,35 @@ def qp_data(
     a_prev : (D,) the acceleration commanded at the previous step (m/s²), for the jerk terms.
     target : (N, D) the hand to track at steps 1..N (m).
     weights : (N, D) tracking weights (1/m²).
-    alpha : arbitration level; goal : (D,) assisted goal (m), or None (alpha then counts as 0).
+    alpha : arbitration level; goal : (D,) assisted goal (m), or (N, D) one per step, or None
+        (alpha then counts as 0).
     """
     d, n = qp.n_axes, qp.horizon
-    if goal is None:
-        alpha, goal = 0.0, np.zeros(d)
-    aq = alpha * qp.goal_weight
     nd = n * d
-    values = np.concatenate([2.0 * (weights.ravel() + aq), qp.a_diag, qp.a_off])
-    q = np.zeros(3 * nd)
-    q[:nd] = (-2.0 * (weights * target + aq * goal)).ravel()
+    if goal is None:
+        alpha, goal = 0.0, None
+    aq = alpha * qp.goal_weight
+    # fresh arrays: the values are kept (LastProblem, the reference solve) after the step
+    Px, q, l, u = qp.P.data.copy(), np.zeros(3 * nd), qp.l.copy(), qp.u.copy()  # noqa: E741
+    # P's position diagonal 2 (w + alpha Q) in the order of P.data; the acceleration block is fixed
+    Px[qp.px_p_slots] = 2.0 * (weights.ravel()[qp.px_p_order] + aq)
+    wt = weights * target
+    c = float((wt * target).sum())
+    if goal is None:
+        np.multiply(wt.reshape(-1), -2.0, out=q[:nd])
+    else:
+        np.multiply((wt + aq * goal).reshape(-1), -2.0, out=q[:nd])
+        c += aq * float((goal * goal).sum()) * (n if goal.ndim == 1 else 1)
     a0 = qp.a_slice.start
-    dt2 = qp.dt**2
-    a_prev_s = dt2 * a_prev  # the previous command in the scaled unit
+    a_prev_s = qp.dt**2 * a_prev  # the previous command in the scaled unit
     q[a0 : a0 + d] = -2.0 * qp.jerk_weight * a_prev_s
-    l, u = qp.l.copy(), qp.u.copy()  # noqa: E741
+    c += qp.jerk_weight * float(a_prev_s @ a_prev_s)
     l[:d] = u[:d] = p0 + qp.dt * v0  # rows of p_1 = p_0 + V_0 + A_0 / 2
     l[nd : nd + d] = u[nd : nd + d] = v0  # rows of (V_1 - A_0) / dt = v_0
     j0 = qp.row_j0.start
     l[j0 : j0 + d] += a_prev  # rows of (A_0 - A_prev) / dt², A_prev in the bounds
     u[j0 : j0 + d] += a_prev
-    c = float((weights * target**2).sum() + n * aq * goal @ goal + qp.jerk_weight * a_prev_s @ a_prev_s)
-    return QPData(values[qp.px_order], q, l, u, c)
+    return QPData(Px, q, l, u, c)
 
 
 def objective(qp: QPStructure, data: QPData, z: np.ndarray) -> float:
@@ -192,7 +279,9 @@ def split_solution(
     return plan, z[qp.v_slice].reshape(n, d) / qp.dt, z[qp.a_slice].reshape(n, d) / qp.dt**2
 
 
-def violation(qp: QPStructure, data: QPData, z: np.ndarray) -> float:
-    """Largest violation of ``l <= A z <= u`` by ``z``, each row in its unit (m, m/s, m/s²)."""
-    az = qp.A @ z
+def violation(qp: QPStructure, data: QPData, z: np.ndarray, A: sp.spmatrix | None = None) -> float:
+    """Largest violation of ``l <= A z <= u`` by ``z``, each row in its unit (m, m/s, m/s²).
+
+    ``A`` is ``qp.A`` in another sparse format (CSR multiplies a vector a little faster)."""
+    az = (qp.A if A is None else A) @ z
     return float(max(np.max(data.l - az), np.max(az - data.u), 0.0))

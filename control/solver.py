@@ -12,6 +12,11 @@ OSQP facts this adapter handles so nothing else has to:
 - An ``osqp.OSQP`` object cannot be pickled: build one per process.
 - OSQP's default adapts rho at an interval set from the measured setup time, so the iterates
   depend on the machine's load; a fixed interval (25) keeps solves reproducible.
+- OSQP 1.x's Python ``OSQP.update`` clips the bounds to ±OSQP_INFTY and caches every vector for
+  its derivatives, and ``solve`` builds a namespace of every info field: together several tens
+  of microseconds per step. Our data are finite (checked in :meth:`OSQPSolver.update`) and no
+  derivatives are taken, so the per-step calls go to the compiled solver underneath
+  (``OSQP._solver``) when it is there, and through the public methods otherwise.
 """
 
 from __future__ import annotations
@@ -56,6 +61,11 @@ class OSQPSolver:
         self._Px = qp.P.data.copy()
         self._solved = {osqp.SolverStatus.OSQP_SOLVED}
         self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+        ext = getattr(self._solver, "_solver", None)
+        needed = ("update_data_vec", "warm_start", "solve", "info", "solution")
+        self._ext = ext if ext is not None and all(hasattr(ext, a) for a in needed) else None
+        self._zeros_x, self._zeros_y = np.zeros(qp.P.shape[0]), np.zeros(qp.A.shape[0])
+        self._names = {s: s.name.removeprefix("OSQP_").lower() for s in osqp.SolverStatus}
 
     @staticmethod
     def valid(data: QPData) -> bool:
@@ -65,9 +75,13 @@ class OSQPSolver:
 
     def update(self, data: QPData) -> bool:
         """Load ``data``; False (nothing loaded) when it is not :meth:`valid`."""
-        if not self.valid(data):
+        same_p = np.array_equal(data.Px, self._Px)  # the loaded P is finite: no need to check it again
+        finite = bool(np.isfinite(data.q).all() and (data.l <= data.u).all())
+        if not (finite and (same_p or np.isfinite(data.Px).all())):
             return False
-        if np.array_equal(data.Px, self._Px):
+        if same_p and self._ext is not None:
+            self._ext.update_data_vec(q=data.q, l=data.l, u=data.u)
+        elif same_p:
             self._solver.update(q=data.q, l=data.l, u=data.u)
         else:
             self._solver.update(q=data.q, l=data.l, u=data.u, Px=data.Px)
@@ -76,20 +90,26 @@ class OSQPSolver:
 
     def warm_start(self, z: np.ndarray | None, y: np.ndarray | None = None) -> None:
         """Start the next solve at ``z`` (and duals ``y``); zeros when None."""
-        n, m = self.qp.P.shape[0], self.qp.A.shape[0]
-        self._solver.warm_start(x=np.zeros(n) if z is None else z, y=np.zeros(m) if y is None else y)
+        x = self._zeros_x if z is None else z
+        y = self._zeros_y if y is None else y
+        (self._solver if self._ext is None else self._ext).warm_start(x=x, y=y)
 
     def set_time_limit(self, seconds: float) -> None:
         """Change the deadline (s, > 0)."""
         self._solver.update_settings(time_limit=float(seconds))
 
     def solve(self) -> SolveResult:
-        res = self._solver.solve(raise_error=False)
-        status = self._osqp.SolverStatus(res.info.status_val)
+        if self._ext is not None:
+            self._ext.solve()
+            info, sol = self._ext.info, self._ext.solution
+            x, y, status_val, run_time = sol.x, sol.y, info.status_val, info.run_time
+        else:
+            res = self._solver.solve(raise_error=False)
+            x, y, status_val, run_time = res.x, res.y, res.info.status_val, res.info.run_time
+        status = self._osqp.SolverStatus(status_val)
         inaccurate = status == self._inaccurate
         acceptable = status in self._solved or (inaccurate and self.accept_inaccurate)
-        name = status.name.removeprefix("OSQP_").lower()
         return SolveResult(
-            np.array(res.x, dtype=float), np.array(res.y, dtype=float), name, acceptable, inaccurate,
-            float(res.info.run_time),
+            np.array(x, dtype=float), np.array(y, dtype=float), self._names[status], acceptable, inaccurate,
+            float(run_time),
         )  # fmt: skip

@@ -53,7 +53,7 @@ def test_osqp_equals_ipopt_at_every_step_of_a_closed_loop(stream):
     # a slow robot in a box that cuts off the lowest goal: speed and workspace bounds bind
     # (a generous deadline: this test is about accuracy; saturated steps take up to ~1000 ADMM
     # iterations, which a loaded machine may not fit in the default 10 ms)
-    cfg = MPCConfig(max_speed=0.25, workspace=((-0.4, -0.4, 0.07), (0.4, 0.4, 0.4)), deadline_s=1.0)
+    cfg = MPCConfig(max_speed=0.2, workspace=((-0.4, -0.4, 0.07), (0.4, 0.4, 0.4)), deadline_s=1.0)
     mpc = SharedControlMPC(model, cfg)
     ref = ReferenceQP(mpc.qp)
     cost_err, plan_err, active, alphas, followed = [], [], 0, [], 0
@@ -108,9 +108,18 @@ def test_alpha_zero_tracks_the_rollout_with_less_lag_than_direct_teleop(stream):
     _, _, model = stream
     sim, beliefs = _reach()
     traj = sim.trajectory
-    cfg = MPCConfig(alpha_max=0.0, deadline_s=1.0)  # deadline: no timing fallbacks on a loaded machine
+    # deadline: no timing fallbacks on a loaded machine. This reach is open loop (the hand does
+    # not react to the robot), so the online model predicts it well: trusted fully (a huge
+    # track_var_scale), with light effort terms, the MPC tracks the raw rollout ...
+    cfg = MPCConfig(alpha_max=0.0, deadline_s=1.0, track_var_scale=1e9, accel_weight=1e-4, jerk_weight=1e-4)
     mpc_pos, mpc_cmds = closed_loop(SharedControlMPC(model, cfg), traj, beliefs)
     tele_pos, _ = closed_loop(DirectTeleop(cfg), traj, beliefs)
+    # ... and with the default trust, earned by the predictions' measured errors, it still
+    # trails the hand less than direct teleoperation, though it anticipates less
+    base = MPCConfig(alpha_max=0.0, deadline_s=1.0)
+    base_pos, _ = closed_loop(SharedControlMPC(model, base), traj, beliefs)
+    lag_base = _lag(base_pos, traj.x)
+    near_base = np.mean(np.linalg.norm(base_pos - traj.x, axis=1))
     assert all(c.alpha == 0 and c.goal is None and c.fallback is None for c in mpc_cmds)
     lag_mpc, lag_tele = _lag(mpc_pos, traj.x), _lag(tele_pos, traj.x)
     assert lag_tele >= 0.25  # a PD tracker trails the hand by about 2 / sqrt(kp) s
@@ -122,6 +131,7 @@ def test_alpha_zero_tracks_the_rollout_with_less_lag_than_direct_teleop(stream):
     )
     assert now_mpc < 0.9 * now_tele
     assert ahead_mpc < 0.8 * ahead_tele
+    assert lag_base < lag_tele - 0.05 and near_base < 0.9 * now_tele
     # the tracked target is the model's rollout from the latest hand sample
     c = mpc_cmds[30]
     np.testing.assert_allclose(c.rollout[0], traj.x[30], atol=1e-12)

@@ -1,0 +1,98 @@
+"""How far the MPC trusts the operator's predicted hand: the prediction's own variance, the
+errors its past predictions actually made, and the workspace.
+
+The operator model behind the rollout is identified online from a few seconds of data, and in
+closed loop the hand moves in response to the robot, which no hand model sees. Its predicted
+variance (process noise and jumps) says nothing about either. So :class:`RolloutTrust` also
+scores the predictions against what happened: every new hand sample is compared with what
+each stored rollout predicted for its time, ``k`` steps ahead, and per horizon step and axis an
+exponentially weighted mean of the squared error ``mse_k`` (time constant ``trust_memory_s``)
+is kept. It starts at ``trust_prior_var``, and squared errors are clipped to it (the prior is
+"not trusted at all"): a model earns trust by predicting well.
+
+The trust of step k on axis d is
+
+    tau_kd = s / (s + max(var_kd, mse_kd)),        s = config.track_var_scale,
+
+and 0 from the first step at which the predicted mean leaves the workspace (a rollout that
+leaves the box is not tracked beyond it: the operator steers the robot, which cannot follow).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import MPCConfig
+
+__all__ = ["RolloutTrust"]
+
+
+class RolloutTrust:
+    """Empirical trust in the operator rollout (module docstring).
+
+    Parameters
+    ----------
+    config : MPCConfig
+        ``horizon``, ``dt``, ``workspace``, ``track_var_scale``, ``trust_prior_var`` and
+        ``trust_memory_s``.
+    """
+
+    def __init__(self, config: MPCConfig) -> None:
+        self.n = config.horizon
+        self.dt = config.dt
+        self.scale = config.track_var_scale
+        self.prior = config.trust_prior_var
+        self.rate = 1.0 - math.exp(-config.dt / config.trust_memory_s)
+        self.lo, self.hi = config.workspace_lo, config.workspace_hi
+        self.d = config.n_axes
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stored rollouts and the errors (back to the prior)."""
+        self.mse = np.full((self.n, self.d), self.prior)
+        # the last N rollouts in a ring: their sample times (NaN: empty, never scored) and means
+        self._times = np.full(self.n, np.nan)
+        self._means = np.zeros((self.n, self.n + 1, self.d))
+        self._next = 0
+        self._last_t = -math.inf
+        self._slots = np.arange(self.n)
+
+    def observe(self, t: float, hand: np.ndarray) -> None:
+        """Score the stored rollouts against the hand sample ``hand`` (D,) taken at ``t`` (s).
+
+        A sample is scored once (a repeated or older time stamp is ignored); a rollout made at
+        ``t0`` is scored at step ``k = round((t - t0) / dt)`` when ``t`` is within a quarter step
+        of ``t0 + k dt``.
+        """
+        if not math.isfinite(t) or t <= self._last_t:
+            return
+        self._last_t = t
+        steps = (t - self._times) / self.dt
+        k = np.rint(steps)
+        ok = (k >= 1) & (k <= self.n) & (np.abs(steps - k) < 0.25)
+        if not ok.any():
+            return
+        slots, k = self._slots[ok], k[ok].astype(int)
+        err = hand - self._means[slots, k]
+        rows = self.mse[k - 1]
+        # an error beyond the prior's is no more untrusted than the prior: clipped, one wild
+        # rollout of an unidentified model does not outlive the memory
+        self.mse[k - 1] = rows + self.rate * (np.minimum(err * err, self.prior) - rows)
+
+    def remember(self, t: float, mean: np.ndarray) -> None:
+        """Store the rollout ``mean`` (N+1, D) made from the hand sample taken at ``t`` (s)."""
+        last = self._times[self._next - 1]
+        if math.isfinite(t) and not t <= last:  # the first, or a newer sample (NaN compares False)
+            self._times[self._next] = t
+            self._means[self._next] = mean
+            self._next = (self._next + 1) % self.n
+
+    def trust(self, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
+        """tau (N, D) in [0, 1] for the rollout ``mean``, ``var`` (N+1, D) (module docstring)."""
+        tau = self.scale / (self.scale + np.maximum(var[1:], self.mse))
+        outside = np.any((mean[1:] < self.lo) | (mean[1:] > self.hi), axis=1)
+        if outside.any():
+            tau[int(np.argmax(outside)) :] = 0.0
+        return tau
