@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ._validation import as_array, as_int, as_positive
-from .exceptions import ValidationError
+from .exceptions import SolverError, ValidationError
 
 __all__ = ["ReachSet", "Slice", "check_level", "frozen"]
 
@@ -128,7 +128,10 @@ class ReachSet:
             :class:`ReachSet`).
         """
         lp = self._field(horizon)
-        mass = np.exp(lp - lp.max()) * self.voxel_volume()
+        top = float(lp.max())
+        if not np.isfinite(top):  # a grid of -inf (or NaN) scores has no mass to normalise
+            raise SolverError(f"horizon: the grid's highest log density is {top}; it holds no probability")
+        mass = np.exp(lp - top) * self.voxel_volume()
         return mass / mass.sum()
 
     def credible(self, level: float, horizon: float | None = None) -> np.ndarray:
