@@ -3,8 +3,10 @@ do-mpc (when installed), all on the same problems.
 
 One closed loop (N = 20, D = 3, the default MPCConfig): a double-integrator robot driven by
 ``SharedControlMPC`` from a simulated 'change-of-mind' hand (20 Hz) and its online beliefs.
-Ours is the wall time of each ``step`` (rollout, arbitration, QP values, OSQP update and solve,
-gate), with OSQP's own run time inside it. The peers then solve the same sequence of problems
+Ours is the wall time of each ``step`` (rollout, trust, arbitration, reference, QP values, OSQP
+update and solve, gate), with OSQP's own run time inside it, beside the same loop with
+``fixed_hessian=False`` (the goal and tracking weights in ``P``: OSQP refactorises whenever alpha
+changes). The peers then solve the same sequence of problems
 (the same state, rollout target, weights, alpha and goal per step) in the same run:
 
 - **Opti + IPOPT**: the MPC written as a CasADi Opti problem (parameters set per step,
@@ -31,14 +33,14 @@ from psychic.control import MPCConfig, SharedControlMPC
 import psychic
 
 
-def record_loop(n_steps: int, seed: int = 3):
+def record_loop(n_steps: int, seed: int = 3, **config):
     """Run our MPC in closed loop; return its step and OSQP times and the per-step problems."""
     sim = psychic.simulate_operator("change-of-mind", rng=seed, duration=n_steps * 0.05 + 0.05)
     traj = sim.trajectory
     oi = psychic.OnlineInference(0.05, goals=traj.goals, mode="det")
     beliefs = [oi.update(t, x) for t, x in zip(traj.t, traj.x, strict=True)]
     model = psychic.SindyOperator().fit(traj, sim.truth.goal)
-    cfg = MPCConfig()
+    cfg = MPCConfig(**config)
     mpc = SharedControlMPC(model, cfg)
     captured = []
     real = mpc_module.qp_data
@@ -50,17 +52,19 @@ def record_loop(n_steps: int, seed: int = 3):
     mpc_module.qp_data = capture
     try:
         x = np.concatenate([traj.x[0], np.zeros(3)])
-        step, osqp_t, plans, probs = [], [], [], []
+        step, osqp_t, plans, probs, px = [], [], [], [], []
         for k in range(min(n_steps, len(traj.t))):
             c = mpc.step(x, traj.x[k], beliefs[k], traj.t[k])
             step.append(c.step_time)
             osqp_t.append(c.solve_time)
             plans.append(c.plan)
             probs.append(captured[-1])
+            px.append(mpc.last_problem.data.Px)
             x = np.concatenate([x[:3] + x[3:] * cfg.dt + 0.5 * cfg.dt**2 * c.u, x[3:] + c.u * cfg.dt])
     finally:
         mpc_module.qp_data = real
-    return cfg, mpc, np.array(step), np.array(osqp_t), plans, probs
+    changed = int(sum(not np.array_equal(a, b) for a, b in zip(px[1:], px[:-1], strict=True)))
+    return cfg, mpc, np.array(step), np.array(osqp_t), plans, probs, changed
 
 
 def opti_ipopt(cfg: MPCConfig, probs, plans):
@@ -230,17 +234,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--smoke", action="store_true", help="40 steps, a quick check that it runs")
     args = ap.parse_args(argv)
     n = 40 if args.smoke else args.steps
-    cfg, mpc, step, osqp_t, plans, probs = record_loop(n)
+    cfg, mpc, step, osqp_t, plans, probs, changed = record_loop(n)
     warm = min(10, len(step) // 4)  # the first steps build caches; leave them out of every figure
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     status = mpc.stats["status"]
     print(f"problem: N = {cfg.horizon}, D = {cfg.n_axes}, {len(step)} closed-loop steps, statuses {status}")
     ours, own = step[warm:], osqp_t[warm:]
     overhead = ours - own
-    print(f"ours (SharedControlMPC.step)  {_fmt(ours)}")
+    print(f"ours (SharedControlMPC.step)  {_fmt(ours)}   (P's values changed at {changed} steps)")
     print(f"  OSQP's own run time inside  {_fmt(own)}")
     share = np.median(overhead) / np.median(own)
     print(f"  our overhead around OSQP    {_fmt(overhead)}   (median overhead / OSQP = {share:.2f})")
+    # the same loop with the goal and tracking weights in P (fixed_hessian=False): P's values
+    # change with alpha, and every change is a new KKT factorisation inside OSQP's solve
+    _, _, step_x, osqp_x, _, _, changed_x = record_loop(n, fixed_hessian=False)
+    ex, ex_own = step_x[warm:], osqp_x[warm:]
+    print(f"ours, fixed_hessian=False     {_fmt(ex)}   (P's values changed at {changed_x} steps)")
+    print(f"  OSQP's own run time inside  {_fmt(ex_own)}   (OSQP fixed / changing P: "
+          f"{np.median(own) / np.median(ex_own):.2f})")  # fmt: skip
     rows = [
         ("Opti + IPOPT", opti_ipopt(cfg, probs, plans)),
         ('casadi.conic("osqp")', conic_osqp(mpc, probs, plans)),

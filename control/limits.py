@@ -39,15 +39,6 @@ def sane(x: np.ndarray | None) -> bool:
     return x.size == 0 or bool(np.abs(x).max() <= SANE_MAGNITUDE)
 
 
-def _intersect(lo: float, hi: float, lo2: float, hi2: float) -> tuple[float, float]:
-    """[lo, hi] ∩ [lo2, hi2], or the end of [lo, hi] nearest [lo2, hi2] when they are disjoint."""
-    if hi2 < lo:
-        return lo, lo
-    if lo2 > hi:
-        return hi, hi
-    return max(lo, lo2), min(hi, hi2)
-
-
 def clip_command(
     u: np.ndarray, p: np.ndarray, v: np.ndarray, u_prev: np.ndarray, config: MPCConfig
 ) -> np.ndarray:
@@ -55,20 +46,29 @@ def clip_command(
 
     ``u`` must be finite; ``p``, ``v`` and ``u_prev`` finite and sane.
     """
-    dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_accel_change
+    dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_jerk * config.dt
     k = 2.0 / dt**2
     lo_box, hi_box = config.workspace
-    out = np.empty(len(u))
-    # per axis in Python floats: D is 3, and a dozen float operations beat as many ufunc calls
-    for i, (ui, pi, vi, wi) in enumerate(
-        zip(u.tolist(), p.tolist(), v.tolist(), u_prev.tolist(), strict=True)
+    out = []
+    # per axis in Python floats: D is 3, and a dozen float operations beat as many ufunc calls;
+    # each intersection written out (a function call per bound costs more than the bound)
+    for ui, pi, vi, wi, b_lo, b_hi in zip(
+        u.tolist(), p.tolist(), v.tolist(), u_prev.tolist(), lo_box, hi_box, strict=True
     ):
-        lo, hi = _intersect(-a, a, (-vmax - vi) / dt, (vmax - vi) / dt)
-        drift = pi + vi * dt
-        lo, hi = _intersect(lo, hi, (lo_box[i] - drift) * k, (hi_box[i] - drift) * k)
-        lo, hi = _intersect(lo, hi, wi - j, wi + j)
-        out[i] = min(max(ui, lo), hi)
-    return out
+        lo, hi = -a, a
+        for lo2, hi2 in (
+            ((-vmax - vi) / dt, (vmax - vi) / dt),
+            ((b_lo - (pi + vi * dt)) * k, (b_hi - (pi + vi * dt)) * k),
+            (wi - j, wi + j),
+        ):
+            if hi2 < lo:
+                hi = lo
+            elif lo2 > hi:
+                lo = hi
+            else:
+                lo, hi = max(lo, lo2), min(hi, hi2)
+        out.append(min(max(ui, lo), hi))
+    return np.array(out)
 
 
 def operator_command(p: np.ndarray, v: np.ndarray, hand: np.ndarray, config: MPCConfig) -> np.ndarray:
@@ -103,5 +103,5 @@ def integrate(p0: np.ndarray, v0: np.ndarray, accels: np.ndarray, dt: float) -> 
 def constant_accel(p0: np.ndarray, v0: np.ndarray, u: np.ndarray, n_steps: int, dt: float) -> np.ndarray:
     """Positions (K+1, D) under the acceleration ``u`` held for ``n_steps`` steps of ``dt``:
     ``p0 + t v0 + t² u / 2`` at ``t = k dt`` (what :func:`integrate` gives for constant input)."""
-    t = np.arange(n_steps + 1) * dt
-    return p0 + t[:, None] * v0 + (0.5 * t * t)[:, None] * u
+    t = np.arange(n_steps + 1)[:, None] * dt
+    return p0 + t * v0 + (0.5 * t * t) * u

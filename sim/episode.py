@@ -33,9 +33,16 @@ from .physics import Physics
 from .scenes import Scene
 from .task import make_task
 
-__all__ = ["INFERENCE_MODES", "Episode", "EpisodeRecord", "run_episode"]
+__all__ = ["INFERENCE_DEFAULTS", "INFERENCE_MODES", "Episode", "EpisodeRecord", "run_episode"]
 
 INFERENCE_MODES = ("auto", "det", "disc", "nn")
+#: Options of the loop's :class:`psychic.OnlineInference` (``inference_options`` override them):
+#: SINDy's sparse selection every 10 samples (0.5 s at 20 Hz) instead of every sample. Measured
+#: on validation episodes (run_experiment seed 1000, 20 per scenario), 1 against 10: the same
+#: goal accuracy (det: 0.868 vs 0.868 single-goal, 0.876 vs 0.878 two-goal, 0.791 vs 0.790
+#: change of mind under the MPC; identical under direct teleoperation, whose goal inference
+#: does not use the model) and time to goal within 2 %; about a third of the update's cost.
+INFERENCE_DEFAULTS: dict[str, Any] = {"refit_every": 10}
 _KM_FIELDS = ("m1", "m2", "m4", "m6", "jump_var", "jump_rate", "diffusion")
 _STAGES = ("physics", "inference", "control", "operator")
 
@@ -172,7 +179,7 @@ def run_episode(
     model_every_s : float
         Period (s) at which belief models are kept for reachability sets in the recording.
     inference_options : dict, optional
-        Extra keyword arguments of :class:`psychic.OnlineInference`.
+        Keyword arguments of :class:`psychic.OnlineInference`, over ``INFERENCE_DEFAULTS``.
     """
     if not isinstance(scene, Scene):
         raise ValidationError(f"scene: expected a psychic.sim.Scene, got {type(scene).__name__}")
@@ -205,7 +212,8 @@ def run_episode(
     op = operator.reset(scene, gen)
     inf = None
     if mode is not None:
-        inf = OnlineInference(scene.control_dt, scene.known_goals, mode, **(inference_options or {}))
+        options = {**INFERENCE_DEFAULTS, **(inference_options or {})}
+        inf = OnlineInference(scene.control_dt, scene.known_goals, mode, **options)
     rec = _Buffers(scene, int(np.ceil(max_duration / scene.control_dt)) + 1, cfg.horizon)
     belief = None
     # The operator's own command, for the disagreement: what direct teleoperation would apply.

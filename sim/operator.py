@@ -30,12 +30,13 @@ and dwell) unless fixed ``params`` are given.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from psychic import HandProcess, OperatorParams
+from psychic import HandProcess, OperatorParams, draw_step_noise
 from psychic._validation import RNGLike, as_choice, as_fraction, as_positive, check_rng
 from psychic.exceptions import ValidationError
 
@@ -44,6 +45,9 @@ from .scenes import Scene
 __all__ = ["OPERATOR_KINDS", "OperatorStep", "SimulatedOperator", "draw_operator_params"]
 
 OPERATOR_KINDS = ("jdd", "proportional", "noisy", "laggy")
+# The hand's noise is drawn for this many steps at a time (one draw_step_noise call instead of
+# one per step: a few microseconds per step instead of ~100).
+_NOISE_BLOCK = 256
 
 
 def draw_operator_params(rng: RNGLike = None, *, n_axes: int = 3) -> OperatorParams:
@@ -176,6 +180,8 @@ class SimulatedOperator:
             start=scene.start,
         )
         self.hand = scene.start.copy()
+        self._noise: list[Any] = []
+        self._noise_dt = math.nan
         self._command = np.zeros(3)
         self._t = 0.0
         self._queue: deque[tuple[float, np.ndarray]] = deque([(0.0, self.hand.copy())])
@@ -190,7 +196,7 @@ class SimulatedOperator:
         """Advance by ``dt`` seconds looking at ``seen`` (3,) m, the robot's end-effector."""
         if self.process is None:
             raise ValidationError("SimulatedOperator: call reset(scene, rng) before step")
-        hs = self.process.step(dt, seen)
+        hs = self.process.step(dt, seen, noise=self._next_noise(dt))
         if self.kind == "jdd":
             self.hand = hs.x.copy()
         else:
@@ -199,6 +205,15 @@ class SimulatedOperator:
         self._queue.append((self._t, self.hand.copy()))
         jumped = np.asarray(hs.jumped, dtype=bool)
         return self._deliver(hs.goal_index, jumped, bool(hs.synchronous), hs.hesitating, hs.dwelling, hs.done)
+
+    def _next_noise(self, dt: float) -> Any:
+        """This step's randomness, from blocks of ``_NOISE_BLOCK`` steps drawn from the hand's rng."""
+        if not self._noise or dt != self._noise_dt:
+            proc = self.process
+            steps = np.full(_NOISE_BLOCK, dt)
+            block = draw_step_noise(proc.params, steps, substeps=proc.substeps, rng=proc.rng)
+            self._noise, self._noise_dt = block[::-1], dt  # popped from the end, in order
+        return self._noise.pop()
 
     def _deliver(
         self, goal_index: int, jumped: np.ndarray, sync: bool, hesitating: bool, dwelling: bool, done: bool

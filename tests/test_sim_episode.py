@@ -110,8 +110,12 @@ def test_metrics_from_the_record():
     assert m.path_length == pytest.approx(np.sum(np.linalg.norm(np.diff(rec.p, axis=0), axis=1)))
     jerk = np.diff(rec.u, axis=0) / scene.control_dt
     assert m.jerk == pytest.approx(np.sqrt(np.mean(np.sum(jerk**2, axis=1))))
-    # the noiseless operator heads for one known goal: det inference locks on and stays
-    assert m.goal_accuracy > 0.9
+    # the noiseless operator heads for one known goal: det inference locks on within 0.3 s and
+    # stays, and the accuracy is the share of steps from the lock on
+    goal = scene.goal_sequence[0]
+    lock = int(np.argmax(rec.belief_index == goal))
+    assert rec.t[lock] <= 0.3 and np.all(rec.belief_index[lock:] == goal)
+    assert m.goal_accuracy == pytest.approx((rec.n_steps - lock) / rec.n_steps)
     # the hand track is what the inference received, in order
     np.testing.assert_array_equal(ep.hand_track.x, rec.sample[rec.fresh])
     assert ep.hand_track.meta["scene"] == "single-goal"
