@@ -31,6 +31,15 @@ DEFAULT_WORKSPACE_3D = ((-0.5, -0.5, 0.0), (0.5, 0.5, 0.5))
 class MPCConfig:
     """Horizon, limits, weights, arbitration and solver settings (metres, seconds).
 
+    The defaults of the MPC's reference and arbitration (``goal_weight``, ``assist_radius``,
+    ``assist_snap``, ``accel_weight``, ``jerk_weight``, ``confidence_ramp``, the jump and motion
+    settings, ``yield_speed``, ``disc_settled``) were chosen on validation episodes only: the
+    MuJoCo loop's ``run_experiment(seed=1000)`` (20 episodes per scenario, a random and a local
+    search) and confirmed on ``seed=2000`` (30 per scenario). Their episode seeds
+    (``episode_seed``) are disjoint from those of ``psychic experiment`` (seed 0) and from the
+    tests' seeds. The choice: the fastest time to goal whose operator-robot disagreement stays
+    about that of policy blending, with the yield after a change of mind under 0.5 s.
+
     Parameters
     ----------
     n_axes : int
