@@ -15,9 +15,11 @@ operator's own command, what direct teleoperation would apply from the same stat
 and, after a change of mind, the yield time: seconds from the operator's switch until the
 command no longer assists toward the abandoned goal (its assisted goal, the one it pulls toward
 most, is another or none).
-The table gives geometric means with 95 % t intervals on the log scale; disagreement (zero for
-direct teleoperation) gets the arithmetic mean and its t interval. The seeds are this example's
-own (``--seed``, run i uses ``[seed, i]``), not those the MPC's defaults were tuned on.
+The table gives geometric means with 95 % t intervals on the log scale (of the positive values:
+a yield of 0, nothing assisted toward the abandoned goal at the switch, is counted beside);
+disagreement (zero for direct teleoperation) gets the arithmetic mean and its t interval. The
+seeds are this example's own (``--seed``, run i uses ``[seed, i]``), not those the MPC's
+defaults were tuned on.
 
     python examples/assist_point_robot.py            # 40 runs per controller
     python examples/assist_point_robot.py --smoke    # 4 short runs, as the tests run it
@@ -143,10 +145,12 @@ def _cell(values: list[float], geometric: bool) -> str:
     x = np.array([v for v in values if math.isfinite(v)])
     if x.size == 0:
         return "—"
-    if geometric and np.any(x <= 0):
-        return f"{np.mean(x):.3g} (all 0)" if np.all(x == 0) else f"{np.mean(x):.3g} (mean)"
-    m, lo, hi = _interval(x, geometric)
-    return f"{m:.3g} [{lo:.3g}, {hi:.3g}]"
+    zeros = int(np.sum(x <= 0)) if geometric else 0
+    if zeros == x.size:
+        return "0 (all)"
+    m, lo, hi = _interval(x[x > 0] if geometric else x, geometric)
+    note = f" ({zeros} of {x.size} are 0)" if zeros else ""
+    return f"{m:.3g} [{lo:.3g}, {hi:.3g}]{note}"
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
