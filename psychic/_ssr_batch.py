@@ -253,6 +253,8 @@ def _ssr_small(
     history, errors = [coef[:]], [err(coef)]
     for _ in range(max_iter):
         nonzero = [i for i in range(p) if coef[i] != 0.0]
+        if not nonzero:  # every coefficient is already zero: further eliminations change nothing
+            break
         drop = min(nonzero, key=lambda i: abs(coef[i]))
         coef[drop] = 0.0
         inds[drop] = False

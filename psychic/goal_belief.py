@@ -188,7 +188,7 @@ class GoalBelief:
         if not k:
             return self._reading(velocity)
         h = -math.expm1(-self.hazard * dt)  # a switch within the step
-        logp = np.logaddexp(math.log1p(-h) + self._logp, math.log(h / k))
+        logp = np.logaddexp(-self.hazard * dt + self._logp, math.log(h / k))  # log(1 - h) = -hazard dt
         if self._time > 0 and len(self._noise[0]) >= _MIN_EVIDENCE:
             s = math.sqrt(self.noise_variance() / self._time + self.speed_floor**2)
             weight = min(dt / self.evidence_s, 1.0)

@@ -330,11 +330,13 @@ def test_the_memory_limit_is_overridable(monkeypatch):
 # ----------------------------------------------------------------------- known gaps, pinned
 # Each is a finite input that still raises a foreign exception, in code outside this issue's
 # files; strict, so that a fix shows up here.
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="SSR on a zero target (pysindy, _ssr_batch)")
-def test_gap_online_inference_with_the_hand_at_rest_from_the_start():
+def test_online_inference_with_the_hand_at_rest_from_the_start():
+    """A zero drift target (the hand never moves): SSR keeps the all-zero fit, beliefs stay finite."""
     online = ps.OnlineInference(0.05, goals=[[0.3, 0.2, 0.05]])
-    for i in range(10):
-        online.update(0.05 * i, [0.1, 0.1, 0.1])
+    for i in range(30):
+        b = online.update(0.05 * i, [0.1, 0.1, 0.1])
+    assert np.all(b.model.parameter_vector()[:9] == 0.0)  # no drift fitted from a hand at rest
+    assert np.all(np.isfinite(b.prediction)) and np.array_equal(b.prediction, [0.1, 0.1, 0.1])
 
 
 @pytest.mark.xfail(strict=True, raises=ValueError, reason="pysindy's SSR on a zero target")
