@@ -140,7 +140,7 @@ def test_no_private_names_imported_across_modules():
 
 
 def test_no_reference_to_documents_outside_the_repository():
-    pattern = re.compile(r"DESIGN ?§|STYLE habit|DESIGN\.md|STYLE\.md")
+    pattern = re.compile(r"DESIGN ?§|STYLE[ ]habit|DESIGN\.md|STYLE\.md")
     files = [
         p
         for folder in ("psychic", "control", "sim", "tests", "examples", "benchmarks")
