@@ -234,7 +234,6 @@ def test_the_operator_models_are_finite_or_refuse(rec):
 @given(records(min_t=3, max_t=40))
 def test_online_beliefs_are_finite_or_the_sample_is_refused(rec):
     t, x, goals = rec
-    assume(not np.all(x[: min(len(x), 6)] == x[0]))  # the rest-at-start gap pinned below
     online = ps.OnlineInference(0.05, goals=goals)
     for ti, xi in zip(t, x, strict=True):
         b = _outcome(lambda: online.update(ti, xi))  # noqa: B023 - called at once
@@ -328,8 +327,8 @@ def test_the_memory_limit_is_overridable(monkeypatch):
 
 
 # ----------------------------------------------------------------------- known gaps, pinned
-# Each is a finite input that still raises a foreign exception, in code outside this issue's
-# files; strict, so that a fix shows up here.
+# A gap closed (the hand at rest from the start), then the two that remain: finite inputs that
+# still raise a foreign exception in code outside this issue's files; strict, so a fix shows here.
 def test_online_inference_with_the_hand_at_rest_from_the_start():
     """A zero drift target (the hand never moves): SSR keeps the all-zero fit, beliefs stay finite."""
     online = ps.OnlineInference(0.05, goals=[[0.3, 0.2, 0.05]])
