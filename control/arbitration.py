@@ -56,14 +56,17 @@ def confidence_ramp(confidence: float, lo: float, hi: float) -> float:
 
 def _finite(value: Any, d: int) -> list[float] | None:
     """``value`` as D finite floats, or None (D is small: Python floats are faster here)."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    if arr.shape != (d,):
-        return None
-    out = arr.tolist()
-    return out if all(math.isfinite(x) for x in out) else None
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (d,):
+        out = value.tolist()  # the common case, without a conversion
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if arr.shape != (d,):
+            return None
+        out = arr.tolist()
+    return out if all(map(math.isfinite, out)) else None
 
 
 def _scalar(value: Any, default: float) -> float:
@@ -196,9 +199,10 @@ def arbitration(
     goal_list = _finite(getattr(belief, "goal", None), d)
     if goal_list is None:
         return _none("goal not finite", memory)
-    goal = np.array(goal_list)
-    if not config.in_workspace(goal):
+    lo, hi = config.workspace
+    if not all(a <= x <= b for x, a, b in zip(goal_list, lo, hi, strict=True)):
         return _none("goal outside the workspace", memory)
+    goal = np.array(goal_list)
     settled = _scalar(getattr(belief, "settled", None), math.nan)
     confidence, ramp, reason = _confidence(belief, config, settled)
     if ramp == 0:
