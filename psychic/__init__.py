@@ -18,6 +18,7 @@ from .exceptions import (
     SolverError,
     ValidationError,
 )
+from .goal_calibration import Reliability, reliability
 from .goal_dynamics import GoalDynamicsFit, fit_goal_dynamics
 from .goal_metrics import BayesianGoalFilter, BayesianGoalPosterior, GoalMetrics, goal_metrics
 from .goals import GOAL_MODES, GoalTracker
@@ -76,6 +77,7 @@ __all__ = [
     "QRatio",
     "ReachSet",
     "RecordingError",
+    "Reliability",
     "Rollout",
     "Simulated",
     "SimulationError",
@@ -102,6 +104,7 @@ __all__ = [
     "q_ratio",
     "reachability",
     "reachability_naive",
+    "reliability",
     "run_study",
     "save_trajectory",
     "settledness",

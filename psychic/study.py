@@ -171,6 +171,7 @@ def run_study(
     scores = pd.DataFrame([r for res in results for r in res["rows"]])
     goal_scores = pd.DataFrame([r for res in results for r in res["goals"]])
     disc = [res["discovery"] for res in results if res["discovery"] is not None]
+    calibration = _calibration([res["calibration"] for res in results])
     ok = scores[scores["error"] == ""]
 
     table1 = _table1(ok)
@@ -242,7 +243,36 @@ def run_study(
         "nll_refit_every": cfg.nll_refit_every,
         "cpu_seconds": timing,
     }
-    return StudyResult(scores, goal_scores, table1, table2, anova, tukey, goal_table, discovery, wall, config)
+    return StudyResult(
+        scores, goal_scores, table1, table2, anova, tukey, goal_table, discovery, wall, config, calibration
+    )
+
+
+def _calibration(records: list[dict[str, Any]]) -> Any:
+    """Reliability of goal-det's goal probabilities per mode (and of the offline Bayesian
+    posterior's, beside them) and records (two-goal, all): ECE over every goal's probability and
+    over the top goal's, and the 10-bin table of the first."""
+    import pandas as pd
+
+    from .goal_calibration import reliability
+
+    rows = []
+    for mode in ("offline", "online", "Bayes offline"):
+        for which in ("two-goal", "all"):
+            part = [r for r in records if mode in r["probs"] and (which == "all" or r["task"] == which)]
+            if not part:
+                continue
+            probs = np.concatenate([r["probs"][mode] for r in part])
+            truth = np.concatenate([r["truth"] for r in part])
+            table = reliability(probs, truth)
+            top = reliability(probs, truth, kind="top")
+            for lo, hi, n, mean, freq in zip(
+                table.lower, table.upper, table.count, table.mean, table.frequency, strict=True
+            ):
+                rows.append({"mode": mode, "records": which, "ece": table.ece, "ece_top": top.ece,
+                             "bin": f"[{lo:.1f}, {hi:.1f}]", "count": int(n), "mean_probability": mean,
+                             "frequency_right": freq})  # fmt: skip
+    return pd.DataFrame(rows)
 
 
 def _xi_cols(xi: Any) -> dict[str, float]:

@@ -43,7 +43,8 @@ def _rss(pred: np.ndarray, actual: np.ndarray) -> float:
 
 
 def evaluate_record(item: Simulated, cfg: StudyConfig) -> dict[str, Any]:
-    """Every strategy and mode on one record: RSS rows, goal-metric rows, discovery, timings."""
+    """Every strategy and mode on one record: RSS rows, goal-metric rows, discovery, goal-det's
+    goal probabilities with the intended goal (calibration), timings."""
     from .goal_metrics import BayesianGoalPosterior, discovery_distance, goal_metrics
     from .goals import GoalTracker
     from .jumps import JumpDetector
@@ -57,6 +58,7 @@ def evaluate_record(item: Simulated, cfg: StudyConfig) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     goal_rows: list[dict[str, Any]] = []
     timing: dict[str, float] = {}
+    probs: dict[str, np.ndarray] = {}  # goal probabilities (T, K): goal-det's by mode, the Bayes posterior's
 
     def add(model: str, goal: str, mode: str, fn: Any) -> None:
         try:
@@ -90,8 +92,11 @@ def evaluate_record(item: Simulated, cfg: StudyConfig) -> dict[str, Any]:
         gt.fit(traj)
         tracks[g] = gt.goal_
         score_goals(g, "offline", gt.goal_index_)
+        if g == "det":
+            probs["offline"] = gt.goal_probs_
     bayes = BayesianGoalPosterior().fit(traj)
     score_goals("Bayes", "offline", bayes.goal_index_)
+    probs["Bayes offline"] = bayes.posterior_
     nll = None
     try:
         nll = NLLOperator().fit(traj.with_goals(goals))
@@ -147,12 +152,21 @@ def evaluate_record(item: Simulated, cfg: StudyConfig) -> dict[str, Any]:
                     beliefs = oi.run(traj)
                     if model == "SINDy":
                         score_goals(g, "online", np.array([b.goal_index for b in beliefs]))
+                        if g == "det":
+                            probs["online"] = np.array([b.goal_probs for b in beliefs])
                     pred = np.array([b.prediction for b in beliefs[:-1]])
                     return _rss(pred, x[1:])
 
                 add(model, g, "online", stream)
         timing["online"] = time.perf_counter() - t0
-    return {"rows": rows, "goals": goal_rows, "discovery": discovery, "timing": timing}
+    calibration = {"task": task, "truth": truth.goal_index, "probs": probs}
+    return {
+        "rows": rows,
+        "goals": goal_rows,
+        "discovery": discovery,
+        "calibration": calibration,
+        "timing": timing,
+    }
 
 
 def _row(name: str, task: str, model: str, goal: str, mode: str, *, rss: float, error: str) -> dict[str, Any]:

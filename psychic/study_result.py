@@ -21,7 +21,10 @@ class StudyResult:
     strategy, mode); ``table1`` geometric means with 95 % CIs; ``table2`` the eq-13 xi (equal and
     SINDy-fitted) and the goal-track RSS; ``anova`` and ``tukey`` dicts by mode (Table III);
     ``goal_table`` goal-inference metrics; ``discovery`` goal-disc discovery of an unlisted goal;
-    ``wall_time`` seconds; ``config``.
+    ``wall_time`` seconds; ``config``; ``calibration`` the reliability of goal-det's goal
+    probabilities (``Belief.goal_probs``, ``GoalTracker.goal_probs_``) per mode and records: the
+    expected calibration error over every goal's probability (``ece``) and over the top goal's
+    (``ece_top``), and the 10-bin reliability table.
     """
 
     scores: Any
@@ -34,6 +37,7 @@ class StudyResult:
     discovery: Any
     wall_time: float
     config: dict[str, Any] = field(default_factory=dict)
+    calibration: Any = None
 
     def to_markdown(self) -> str:
         """All tables as one Markdown document."""
@@ -72,6 +76,14 @@ class StudyResult:
         if self.discovery is not None and len(self.discovery):
             parts += ["", "## goal-disc: discovery of an unlisted place goal", ""]
             parts.append(to_markdown(self.discovery))
+        if self.calibration is not None and len(self.calibration):
+            parts += ["", "## Calibration of the goal probabilities (reliability, 10 bins)", ""]
+            parts += ["goal-det's (offline, online) beside the Bayesian posterior's (beta 20/m).", ""]
+            for (mode, which), part in self.calibration.groupby(["mode", "records"], sort=False):
+                ece, top = part["ece"].iloc[0], part["ece_top"].iloc[0]
+                head = f"{mode}, {which} records: ECE {ece:.3f} (top goal {top:.3f})"
+                cols = ["bin", "count", "mean_probability", "frequency_right"]
+                parts += [head, "", to_markdown(part[cols].reset_index(drop=True)), ""]
         return "\n".join(parts) + "\n"
 
     def save(self, out_dir: str | os.PathLike[str]) -> Path:
@@ -89,4 +101,6 @@ class StudyResult:
         self.goal_table.to_csv(out / "goal_metrics.csv", index=False)
         if self.discovery is not None:
             self.discovery.to_csv(out / "discovery.csv", index=False)
+        if self.calibration is not None:
+            self.calibration.to_csv(out / "calibration.csv", index=False)
         return out

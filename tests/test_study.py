@@ -86,6 +86,40 @@ def test_tables_agree_with_the_scores():
 
 
 @pytest.mark.slow
+def test_calibration_table_agrees_with_a_direct_recomputation():
+    """The study's reliability rows are psychic.reliability on goal-det's probabilities: offline
+    GoalTracker.goal_probs_, online Belief.goal_probs, beside the Bayesian posterior's."""
+    from psychic import BayesianGoalPosterior, reliability
+
+    cohort, res = _small_study()
+    cal = res.calibration
+    assert set(cal["mode"]) == {"offline", "online", "Bayes offline"} and set(cal["records"]) == {
+        "two-goal",
+        "all",
+    }
+    two = [c for c in cohort if c.trajectory.meta["task"] == "two-goal"]
+    probs = {"offline": [], "online": [], "Bayes offline": []}
+    for c in two:
+        traj = c.trajectory
+        det = JumpDetector().fit(traj)
+        probs["offline"].append(
+            GoalTracker("det", jumps=det.jumps_, jump_std=det.jump_std_).fit(traj).goal_probs_
+        )
+        probs["online"].append(
+            np.array([b.goal_probs for b in OnlineInference(0.05, traj.goals, "det").run(traj)])
+        )
+        probs["Bayes offline"].append(BayesianGoalPosterior().fit(traj).posterior_)
+    truth = np.concatenate([c.truth.goal_index for c in two])
+    for mode, parts in probs.items():
+        rel = reliability(np.concatenate(parts), truth)
+        rows = cal[(cal["mode"] == mode) & (cal["records"] == "two-goal")]
+        assert len(rows) == 10 and rows["ece"].iloc[0] == pytest.approx(rel.ece, abs=1e-15)
+        np.testing.assert_array_equal(rows["count"].to_numpy(), rel.count)
+        top = reliability(np.concatenate(parts), truth, kind="top").ece
+        assert rows["ece_top"].iloc[0] == pytest.approx(top, abs=1e-15)
+    assert "Calibration of the goal probabilities" in res.to_markdown()
+
+
 def test_parallel_run_gives_the_same_tables():
     cohort, res = _small_study()
     par = run_study(cohort, n_jobs=2)
