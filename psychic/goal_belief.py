@@ -39,7 +39,7 @@ from collections import deque
 from typing import Any, NamedTuple
 
 import numpy as np
-from scipy.special import log_ndtr, logsumexp
+from scipy.special import log_ndtr
 
 from .settle import SortedWindow
 
@@ -162,7 +162,7 @@ class GoalBelief:
         """The hand's diffusion sigma^2 (m^2/s), averaged over axes (0 until it is known)."""
         if len(self._noise[0]) < _MIN_NOISE:
             return 0.0
-        return float(np.mean([w.median_mad()[0] for w in self._noise])) / _CHI2_1_MEDIAN
+        return float(np.mean([w.median() for w in self._noise])) / _CHI2_1_MEDIAN
 
     def update(self, x: np.ndarray, d: np.ndarray, dt: float, jump: bool) -> GoalEvidence:
         """The hand at ``x`` (D,) (m) after the step ``d`` (D,) of ``dt`` seconds; ``jump``: the
@@ -193,7 +193,8 @@ class GoalBelief:
             s = math.sqrt(self.noise_variance() / self._time + self.speed_floor**2)
             weight = min(dt / self.evidence_s, 1.0)
             logp = logp + weight * log_evidence(x, velocity, s, self.goals, self.theta)
-        self._logp = logp - logsumexp(logp)
+        top = float(np.max(logp))  # normalise (scipy's logsumexp costs more than the rest here)
+        self._logp = logp - (top + math.log(float(np.sum(np.exp(logp - top)))))
         best = int(np.argmax(self._logp))
         if best != self.index and self._logp[best] > math.log(0.5):
             self.index = best

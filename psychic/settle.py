@@ -100,6 +100,11 @@ class SortedWindow:
             self.srt.pop(bisect.bisect_left(self.srt, self.order.popleft()))
         self._robust = None
 
+    def median(self) -> float:
+        """Median of the window, O(1) from the sorted values."""
+        n = len(self.srt)
+        return 0.5 * (self.srt[(n - 1) // 2] + self.srt[n // 2])
+
     def median_mad(self) -> tuple[float, float]:
         """Median and normal-consistent MAD (``1.4826 median|v - median|``) of the window."""
         if self._robust is None:

@@ -56,10 +56,9 @@ def test_bad_input():
 
 
 def test_det_beats_nn_on_two_goal_records(sim):
-    """20 default two-goal records (pick, place; 0.2 s drift onset, hesitations), xi = (8, 8, 8, 8).
-    Measured: accuracy det 0.882, NN 0.836 (det better on 18 of 20); mean post-switch latency
-    (goal_metrics, hold 0.25 s) det 0.41 s, NN 0.61 s (det faster on 18 of 20), none missed.
-    Over 30 records: 0.889 vs 0.841, 0.38 vs 0.61 s."""
+    """20 default two-goal records (pick, place; 0.2 s drift onset, hesitations). Measured:
+    accuracy det 0.909, NN 0.836 (det better on all 20); mean post-switch latency (goal_metrics,
+    hold 0.25 s) det 0.300 s, NN 0.605 s (det faster on all 20), none missed."""
     from psychic.goal_metrics import goal_metrics
 
     acc = {"det": [], "nn": []}
@@ -74,11 +73,11 @@ def test_det_beats_nn_on_two_goal_records(sim):
             latency[mode].append(m.latencies[1])
             assert not m.censored[1]
     det, nn = np.array(acc["det"]), np.array(acc["nn"])
-    assert det.mean() >= nn.mean() + 0.03, (det.mean(), nn.mean())
-    assert np.sum(det > nn) >= 15
+    assert det.mean() >= nn.mean() + 0.05, (det.mean(), nn.mean())
+    assert np.sum(det > nn) >= 18
     lat_det, lat_nn = np.array(latency["det"]), np.array(latency["nn"])
-    assert lat_det.mean() <= lat_nn.mean() - 0.1, (lat_det.mean(), lat_nn.mean())
-    assert np.sum(lat_det < lat_nn) >= 15
+    assert lat_det.mean() <= lat_nn.mean() - 0.2, (lat_det.mean(), lat_nn.mean())
+    assert np.sum(lat_det < lat_nn) >= 18
 
 
 def test_bounded_dynamic_goal_and_its_fit(sim):

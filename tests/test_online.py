@@ -7,9 +7,9 @@ Measured (pysindy 2.1.0, numpy 2.4.6, scipy 1.17.1), figures beside each asserti
   the sums-only unbias step: ε cond(X_S)², cond 2.6e3). Where the prefix's goal is constant the
   normalised columns 1 and g (x and x g) are identical and pysindy's pick between them is a
   rounding tie: there the fitted values agree (1.4e-14) instead.
-- Jumps of 5 step stds: pooled online F1 0.778 (P 0.789, R 0.768) vs the offline
-  JumpDetector's 0.860 on the same records.
-- Goals (20 default two-goal records): det accuracy 0.881 online, 0.882 offline, NN 0.836.
+- Jumps of 5 step stds, abrupt goal switches: pooled online F1 0.813 (P 0.864, R 0.768) vs the
+  offline JumpDetector's 0.886 on the same records.
+- Goals (20 default two-goal records): det accuracy 0.909 online, 0.909 offline, NN 0.836.
 """
 
 from __future__ import annotations
@@ -216,9 +216,10 @@ def _container_sizes(oi) -> dict[str, int]:
 # --------------------------------------------------------------------------- jumps
 def test_online_jump_detection(sim):
     """10 two-goal 30 s records, fixed-size jumps of 5 step stds, abrupt drift (onset 0), no
-    hesitation. Measured: online P 0.789, R 0.768, F1 0.778 (per record 0.69-0.88); offline
-    JumpDetector on the same records P 0.805, R 0.924, F1 0.860. Online jump rate (the last
-    belief's) 0.368/s against the true 0.378/s per axis."""
+    hesitation. Measured: online P 0.864, R 0.768, F1 0.813 (per record 0.73-0.91; 0.778 before
+    the streaming test restarted its local drift at a drift change); offline JumpDetector on the
+    same records P 0.851, R 0.924, F1 0.886. Online jump rate (the last belief's) 0.336/s against
+    the true 0.378/s per axis."""
     preds, offline, truths, rates, true_rates = [], [], [], [], []
     for seed in range(10):
         s = sim(
@@ -237,18 +238,18 @@ def test_online_jump_detection(sim):
     truth = np.concatenate(truths)
     p, r, f1 = _prf(np.concatenate(preds), truth)
     p_off, r_off, f1_off = _prf(np.concatenate(offline), truth)
-    assert f1 >= 0.74 and p >= 0.74 and r >= 0.72, (p, r, f1)
-    assert f1_off >= 0.83, (p_off, r_off, f1_off)
-    assert f1 >= f1_off - 0.12  # measured gap 0.082: the price of a causal, constant-cost test
+    assert f1 >= 0.78 and p >= 0.82 and r >= 0.72, (p, r, f1)
+    assert f1_off >= 0.86, (p_off, r_off, f1_off)
+    assert f1 >= f1_off - 0.1  # measured gap 0.073: the price of a causal, constant-cost test
     ratio = np.mean(rates) / np.mean(true_rates)
-    assert 0.8 <= ratio <= 1.25, ratio  # measured 0.974
+    assert 0.8 <= ratio <= 1.25, ratio  # measured 0.888
 
 
 # --------------------------------------------------------------------------- goals
 def test_online_det_beats_nn_and_matches_offline(sim):
-    """20 default two-goal records. Measured accuracy: online det 0.881, NN 0.836 (det better on
-    18 of 20), offline det 0.882 (per record within 0.017); mean post-switch latency
-    (goal_metrics, hold 0.25 s) det 0.405 s, NN 0.605 s."""
+    """20 default two-goal records. Measured accuracy: online det 0.909, NN 0.836 (det better on
+    all 20), offline det 0.909 (per record within 0.010); mean post-switch latency (goal_metrics,
+    hold 0.25 s) det 0.307 s, NN 0.605 s."""
     acc = {"det": [], "nn": [], "offline": []}
     latency = {"det": [], "nn": []}
     for seed in range(20):
@@ -261,18 +262,18 @@ def test_online_det_beats_nn_and_matches_offline(sim):
             latency[mode].extend(m.latencies[1:])
         acc["offline"].append(GoalTracker("det").fit(traj).accuracy(truth))
     det, nn, off = (np.array(acc[k]) for k in ("det", "nn", "offline"))
-    assert det.mean() >= nn.mean() + 0.03, (det.mean(), nn.mean())
-    assert np.sum(det > nn) >= 15
-    assert abs(det.mean() - off.mean()) <= 0.02 and np.max(np.abs(det - off)) <= 0.05
-    assert np.mean(latency["det"]) <= np.mean(latency["nn"]) - 0.1, latency
+    assert det.mean() >= nn.mean() + 0.05, (det.mean(), nn.mean())
+    assert np.sum(det > nn) >= 18
+    assert abs(det.mean() - off.mean()) <= 0.01 and np.max(np.abs(det - off)) <= 0.03
+    assert np.mean(latency["det"]) <= np.mean(latency["nn"]) - 0.2, latency
 
 
 def test_online_disc_finds_a_hidden_goal(sim):
     """Pick at A, place at B, B left out of the known goals; 10 records of 15 s (about 11 s of
     dwelling at B). Measured: the dynamic goal's median distance to B over the dwell
-    0.014-0.021 m; at the end of the dwell 0.006-0.029 m in 8 records (median 0.012), 0.040 and
-    0.075 m in two (a late drop of S_settled lets the run-ahead term act); labelled
-    discovered (-1) throughout the dwell."""
+    0.014-0.019 m; at the end of the dwell 0.006-0.020 m in 8 records (median 0.012), 0.034 and
+    0.040 m in two (0.075 before the run-ahead was bounded by the reach); labelled discovered
+    (-1) throughout the dwell."""
     at_end = []
     for seed in range(10):
         s = sim("two-goal", seed, duration=15.0)
