@@ -76,14 +76,14 @@ def log_evidence(x: np.ndarray, v: np.ndarray, s: float, goals: np.ndarray, thet
     (m) under each known goal (K, D), with noise ``s`` (m/s) and drift rate ``theta`` (1/s);
     module docstring. Only differences between goals are meaningful."""
     r = goals - x
-    dist = np.linalg.norm(r, axis=1)
+    dist = np.sqrt(np.einsum("kd,kd->k", r, r))
     e = np.divide(r, dist[:, None], out=np.zeros_like(r), where=dist[:, None] > 0)
     v_par = e @ v
     v_perp2 = np.maximum(float(v @ v) - v_par**2, 0.0)
     c = theta * dist
-    near = _log_segment(v_par, v_perp2, c, s)
-    fast = _log_segment(v_par, v_perp2, _TAIL_FACTOR * c, s)
-    return np.logaddexp(math.log1p(-_TAIL) + near, math.log(_TAIL) + fast)
+    k = c.shape[0]  # both speed ranges in one call: (near, fast) stacked
+    both = _log_segment(np.tile(v_par, 2), np.tile(v_perp2, 2), np.concatenate([c, _TAIL_FACTOR * c]), s)
+    return np.logaddexp(math.log1p(-_TAIL) + both[:k], math.log(_TAIL) + both[k:])
 
 
 class GoalEvidence(NamedTuple):
