@@ -56,7 +56,8 @@ class Belief:
         The calibrated goal probabilities over the known goals, the confidence a controller
         thresholds (:mod:`psychic.goal_belief`): evidence comes from motion toward a goal
         (beyond the hand's noise and sway) and from rest at a goal; when it says p the goal is
-        right with frequency p (expected calibration error about 0.02 on the study cohort).
+        right with frequency p (expected calibration error 0.014 over 10 bins on the study
+        cohort's two-goal records).
         The same in every mode; goal-det's label is its majority goal. Shape (0,) without known
         goals (and by default, for a belief built by hand).
     """

@@ -11,11 +11,15 @@ causally from squared second differences, robustly) plus ``speed_floor**2``, the
 hand that heads nowhere. Integrated over ``u`` the density is a difference of normal CDFs
 (:func:`log_evidence`). Three things follow from it:
 
-- motion toward a goal is evidence for it, and motion that noise explains is not (the floor
-  keeps slow tremor and postural sway from counting);
+- motion toward a goal is evidence for it, and motion that noise explains counts little (the
+  floor keeps postural sway from counting; a tremor averages out over the window: 5 mm to 2 cm
+  at 5-8 Hz moves no goal's probability above 0.6);
 - a hand at rest *at* a goal is evidence for that goal: only there is "no motion" the one speed
   the goal allows, while a distant goal spreads its density over a wide range of speeds;
-- a hand at rest away from every goal is (almost) no evidence at all.
+- a hand held still away from every goal is little evidence (a slight preference for the
+  nearer goals). A hand whose position wanders is moving, though, and its wander counts: 2 s
+  of rest between the goals with diffusion sigma = 0.02 m/sqrt(s) take the most probable goal
+  to 0.75 (median over seeds; 0.94 at most).
 
 Overlapping windows are not independent, so each step adds ``dt / evidence_s`` of its window's
 log-likelihood. Steps the jump detector flags are left out of the window (a jump is not
@@ -23,7 +27,8 @@ motion toward anything). The goal may change at any time: a hidden Markov model 
 rate ``hazard`` (1/s) to a uniformly drawn goal (its forward filter, O(K) per step) bounds the
 confidence and lets the belief move on after a switch. ``evidence_s``, ``speed_floor`` and
 ``hazard`` were chosen on validation cohorts (seeds other than the study's) and on real recorded
-hand motion; the result is calibrated on the study cohort (README: expected calibration error).
+hand motion (GunPoint's train split); on the study's cohort (``make_cohort(600)``, its 240
+two-goal records) the expected calibration error over 10 bins is 0.013 offline, 0.014 online.
 
 The strategy's label ``index`` moves to another goal only when that goal is the most probable
 and holds more than half the probability (it starts at the goal nearest the hand), so three
