@@ -35,7 +35,7 @@ from scipy.special import logsumexp
 from ._validation import as_array, as_choice, as_int, as_positive, check_memory, check_positions
 from .density import log_mixture
 from .exceptions import ValidationError
-from .operator import FORMS
+from .operator import FORMS, OperatorModel, Transition
 from .reach_set import ReachSet, check_level, frozen
 
 __all__ = ["Coverage", "coverage", "reachability", "reachability_naive"]
@@ -205,8 +205,23 @@ def reachability(
     n_voxels = math.prod(a.size for a in axes)
     arrays = (h.size if keep_per_horizon else 0) + 3  # per horizon, the maximum, a buffer, a partial sum
     check_memory(8.0 * arrays * n_voxels, _grid_label(axes, h), max_memory_bytes)
-    transitions = [model.transition(x_s, goals, float(tau), form) for tau in h]
-    return _reach_fast(transitions, axes, h, form, log_w, keep_per_horizon)
+    return _reach_fast(_transitions(model, x_s, goals, h, form), axes, h, form, log_w, keep_per_horizon)
+
+
+def _transitions(model: Any, x_s: np.ndarray, goals: np.ndarray, h: np.ndarray, form: str) -> list[Any]:
+    """One transition (K rows) per horizon.
+
+    An :class:`OperatorModel` takes every horizon in one call, the K goals repeated per horizon
+    with one ``tau`` per row: its transitions are row by row, so each horizon's rows are those of
+    its own call, while the propagated form's integration loop runs once instead of H times.
+    Other models are asked one horizon at a time.
+    """
+    if not isinstance(model, OperatorModel) or h.size == 1:
+        return [model.transition(x_s, goals, float(tau), form) for tau in h]
+    k = goals.shape[0]
+    rows = np.broadcast_to(x_s, (h.size * k, x_s.shape[0]))
+    tr = model.transition(rows, np.tile(goals, (h.size, 1)), np.repeat(h, k), form)
+    return [Transition(*(p[i * k : (i + 1) * k] for p in tr)) for i in range(h.size)]
 
 
 def reachability_naive(
