@@ -172,6 +172,24 @@ def _first_bad(obj: Any, where: str) -> str | None:
     return f"{where} is a {type(obj).__name__}"
 
 
+def plain_json(obj: Any, *, nonfinite_as_none: bool = True) -> Any:
+    """``obj`` with numpy arrays and scalars as Python lists and numbers, ready for
+    :func:`dumps_strict`; with ``nonfinite_as_none`` every NaN or infinity becomes None (JSON null:
+    a figure that does not apply, e.g. the yield time of an episode without a change of mind),
+    otherwise it stays for :func:`dumps_strict` to refuse."""
+    if isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    elif isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) or not nonfinite_as_none else None
+    if isinstance(obj, Mapping):
+        return {k: plain_json(v, nonfinite_as_none=nonfinite_as_none) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain_json(v, nonfinite_as_none=nonfinite_as_none) for v in obj]
+    return obj
+
+
 def dumps_strict(obj: Any, what: str, *, indent: int | None = 2) -> str:
     """``json.dumps`` refusing NaN, inf and non-JSON objects with a :class:`ValidationError`
     that names the field (``what`` is the root's name, e.g. ``meta``)."""

@@ -20,9 +20,9 @@ import numpy as np
 from scipy.special import logsumexp
 
 from ._base import Estimator
-from ._validation import as_array, as_int, as_positive, as_time, check_fitted
+from ._validation import as_array, as_int, as_positive, as_time, check_fitted, check_positions
 from .exceptions import InsufficientDataError, ValidationError
-from .trajectory import Trajectory
+from .trajectory import Trajectory, check_trajectory
 
 __all__ = [
     "AccuracyCurve",
@@ -103,12 +103,11 @@ class BayesianGoalPosterior(Estimator):
         self.window_s = window_s
 
     def fit(self, traj: Trajectory, goals: Any = None) -> BayesianGoalPosterior:
-        if not isinstance(traj, Trajectory):
-            raise ValidationError(f"traj: expected a psychic.Trajectory, got {type(traj).__name__}")
+        traj = check_trajectory(traj, min_samples=1)  # the domain, where every exponent is finite
         goals = traj.goals if goals is None else goals
         if goals is None:
             raise ValidationError("goals: the posterior needs known goals; pass goals= or a traj with goals")
-        g = _check_goals(goals, traj.n_axes)
+        g = check_positions("goals", _check_goals(goals, traj.n_axes), record=True)
         beta = as_positive("beta", self.beta)
         log_prior = _log_prior(self.prior, g.shape[0])
         if self.window_s is None:
@@ -137,7 +136,7 @@ class BayesianGoalFilter:
     def __init__(
         self, goals: Any, *, beta: float = 20.0, prior: Any = None, window_s: float | None = None
     ) -> None:
-        self.goals = _check_goals(goals, None)
+        self.goals = check_positions("goals", _check_goals(goals, None), record=True)
         self.beta = as_positive("beta", beta)
         self._log_prior = _log_prior(prior, self.goals.shape[0])
         self.window_s = None if window_s is None else as_positive("window_s", window_s)
@@ -154,7 +153,8 @@ class BayesianGoalFilter:
         t = float(as_array("t", t, ndim=0))
         if self._t is not None and not t > self._t:
             raise ValidationError(f"t: must be strictly increasing, got {t!r} after {self._t!r}")
-        x = as_array("x", x, shape=(self.goals.shape[1],)).copy()  # the caller may reuse its buffer
+        x = check_positions("x", as_array("x", x, shape=(self.goals.shape[1],)), record=True).copy()
+        # (a copy: the caller may reuse its buffer)
         self._t = t
         if self._first is None:
             self._first = x

@@ -126,6 +126,12 @@ def fit_polynomial(
     import pysindy as ps
 
     library = ps.PolynomialLibrary(degree=degree, include_bias=True)
+    if not np.any(target):
+        # An axis held still (a zero target): the fit is all zeros, and pysindy's SSR would fail
+        # on it (it eliminates from an empty set of non-zero coefficients).
+        library.fit(np.column_stack([x.reshape(-1, 1), u.reshape(-1, 1)]))
+        powers = np.asarray(library.powers_)
+        return PolynomialTerms(powers, np.zeros(powers.shape[0]), names)
     model = ps.SINDy(optimizer=ps.SSR(**optimizer_kw), feature_library=library)
     with warnings.catch_warnings():
         # Discrete goal values make powers of g collinear with the bias; SSR removes them.

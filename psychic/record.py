@@ -22,7 +22,6 @@ into one pandas table (temporal rows) and its static row.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
@@ -32,6 +31,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._persist import dumps_strict, loads_strict, plain_json
 from .exceptions import RecordingError, ValidationError
 
 __all__ = [
@@ -45,6 +45,7 @@ __all__ = [
     "read_recording",
     "read_summary",
     "read_trajectory_fields",
+    "summary_json",
     "verify_recording",
 ]
 
@@ -231,9 +232,10 @@ class Recording:
             "name": traj.name,
             "axes": list(traj.axes),
             "goals": None if traj.goals is None else traj.goals.tolist(),
-            "meta": json.loads(json.dumps(traj.meta, default=_json_default)),
+            "meta": traj.meta,
         }
-        self.values(entity, header=json.dumps(header))
+        header = plain_json(header, nonfinite_as_none=False)  # NaN in meta is refused, not written
+        self.values(entity, header=dumps_strict(header, "header", indent=None))
 
     # ----------------------------------------------------------------- close
     def close(self) -> Path:
@@ -247,12 +249,10 @@ class Recording:
         return self.path
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+def summary_json(summary: Mapping[str, Any]) -> str:
+    """``summary`` as strict JSON for :meth:`Recording.values` (read back by :func:`read_summary`):
+    numpy values as plain numbers, a figure that does not apply (NaN, infinity) as null."""
+    return dumps_strict(plain_json(summary), "summary", indent=None)
 
 
 def check_file(path: str | os.PathLike[str]) -> None:
@@ -371,7 +371,7 @@ def read_trajectory_fields(
             f"path: {str(path)!r} holds no trajectory at entity {entity!r}; entities are "
             f"{sorted(set(contents.temporal) | set(contents.static))}"
         )
-    header = json.loads(str(unwrap(contents.static[entity]["header"])))
+    header = loads_strict(str(unwrap(contents.static[entity]["header"])), f"{entity}: header")
     if header.get("schema") != _HEADER_SCHEMA:
         raise RecordingError(
             f"path: trajectory header schema {header.get('schema')!r}, expected {_HEADER_SCHEMA!r}"
@@ -390,4 +390,4 @@ def read_summary(path: str | os.PathLike[str], *, entity: str = SUMMARY_ENTITY) 
     row = contents.static.get(entity, {})
     if "json" not in row:
         raise RecordingError(f"path: {str(path)!r} holds no summary at entity {entity!r}")
-    return json.loads(str(unwrap(row["json"])))
+    return loads_strict(str(unwrap(row["json"])), f"{entity}: summary")

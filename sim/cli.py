@@ -57,7 +57,7 @@ def _fmt(key: str, value: Any) -> str:
     if isinstance(value, float):
         return "—" if math.isnan(value) else f"{value:.3g}"
     if isinstance(value, (list, tuple)):
-        return ", ".join(_fmt(key, float(v)) for v in value) or "—"
+        return ", ".join(_fmt(key, v if v is None else float(v)) for v in value) or "—"
     if isinstance(value, dict):
         return ", ".join(f"{k} {v}" for k, v in value.items()) or "none"
     return str(value)

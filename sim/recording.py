@@ -21,7 +21,6 @@ Entities (all positions in metres in the robot's frame, timelines ``step`` and `
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from psychic import reachability
-from psychic.record import SUMMARY_ENTITY, Recording, default_blueprint
+from psychic.record import SUMMARY_ENTITY, Recording, default_blueprint, summary_json
 
 from .episode import Episode
 
@@ -170,14 +169,6 @@ def write_recording(episode: Episode, path: str | Path, *, reach: bool = True, r
         out.events("events", t[ev_steps], ev_steps, texts, levels=levels)
         out.trajectory(episode.hand_track)
         summary = episode_summary(episode)
-        out.values(SUMMARY_ENTITY, json=json.dumps(summary, default=_jsonable))
+        out.values(SUMMARY_ENTITY, json=summary_json(summary))
         out.text(SUMMARY_ENTITY, summary_markdown(summary))
     return out.path
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(type(obj).__name__)

@@ -138,3 +138,22 @@ def test_import_psychic_does_not_import_rerun():
     code = "import sys, psychic; print(sorted(m for m in ('rerun', 'mujoco') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_header_and_summary_are_strict_json(tmp_path):
+    """A figure that does not apply is null in the file and None read back, numpy numbers are plain;
+    NaN in a trajectory's meta is refused, naming the field."""
+    from psychic.record import summary_json
+
+    text = summary_json({"yield_time": float("nan"), "times": np.array([1.5, np.inf]), "n": np.int64(3)})
+    assert text == '{"yield_time": null, "times": [1.5, null], "n": 3}'
+    path = tmp_path / "run.rrd"
+    with Recording(path, recording_id="strict") as rec:
+        rec.trajectory(_trajectory())
+        rec.values("episode/summary", json=text)
+    assert read_summary(path) == {"yield_time": None, "times": [1.5, None], "n": 3}
+    assert psychic.load_trajectory(path) == _trajectory()
+    bad = psychic.Trajectory([0.0, 0.1], [[0.0], [0.1]], meta={"gain": float("nan")})
+    with Recording(tmp_path / "bad.rrd", recording_id="bad") as rec:
+        with pytest.raises(ValidationError, match=r"header: cannot be written as strict JSON: header.meta.gain"):
+            rec.trajectory(bad)

@@ -3,7 +3,7 @@ mutated (NaN, ±inf, 1e308, -1, wrong types, wrong lengths) gives a ModelFileErr
 holds exactly what the file says and never evaluates to NaN; a property: any finite record either
 gives finite estimates or raises a PsychicError, for KM, jumps, goals, online inference and the
 operator models; the density's many-jump and long-horizon edges against independent references;
-the resource guard. The known gaps that remain are pinned as strict xfails at the end.
+the resource guard. The gaps it found are pinned as tests at the end.
 """
 
 from __future__ import annotations
@@ -327,8 +327,8 @@ def test_the_memory_limit_is_overridable(monkeypatch):
 
 
 # ----------------------------------------------------------------------- known gaps, pinned
-# A gap closed (the hand at rest from the start), then the two that remain: finite inputs that
-# still raise a foreign exception in code outside this issue's files; strict, so a fix shows here.
+# Gaps found by the fuzz and closed: the hand at rest from the start, an axis held still while
+# its goal moves, the Bayesian posterior outside the domain.
 def test_online_inference_with_the_hand_at_rest_from_the_start():
     """A zero drift target (the hand never moves): SSR keeps the all-zero fit, beliefs stay finite."""
     online = ps.OnlineInference(0.05, goals=[[0.3, 0.2, 0.05]])
@@ -338,18 +338,30 @@ def test_online_inference_with_the_hand_at_rest_from_the_start():
     assert np.all(np.isfinite(b.prediction)) and np.array_equal(b.prediction, [0.1, 0.1, 0.1])
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="pysindy's SSR on a zero target")
-def test_gap_sindy_on_an_axis_held_still_while_its_goal_moves():
+def test_sindy_on_an_axis_held_still_while_its_goal_moves():
+    """A zero drift target on one axis (pysindy's SSR cannot eliminate from it): that axis fits all
+    zeros, and the other axis fits as it does alone."""
     t = np.arange(30) * 0.05
     x = np.column_stack([np.full(30, 0.1), np.cumsum(np.random.default_rng(0).normal(0, 0.01, 30))])
     g = np.column_stack([np.r_[np.full(15, 0.3), np.full(15, -0.2)], np.full(30, 0.2)])
-    ps.SindyOperator().fit(Trajectory(t, x), g)
+    both = ps.SindyOperator().fit(Trajectory(t, x), g)
+    alone = ps.SindyOperator().fit(Trajectory(t, x[:, 1:]), g[:, 1:])
+    p = both.parameter_vector()  # drift coefficients (1, x, g) per axis, then diffusion, jumps
+    assert np.all(p[:3] == 0.0) and np.array_equal(p[3:6], alone.parameter_vector()[:3])
+    assert np.allclose(both.drift(x, g)[:, 0], 0.0, atol=0.0)
+    assert np.allclose(both.drift(x, g)[:, 1], alone.drift(x[:, 1:], g[:, 1:])[:, 0], rtol=1e-12, atol=1e-15)
+    assert np.all(np.isfinite(p))
 
 
-@pytest.mark.xfail(
-    strict=True, raises=RuntimeWarning, reason="BayesianGoalPosterior.fit does not check the domain"
-)
-def test_gap_bayesian_posterior_outside_the_domain():
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        ps.BayesianGoalPosterior().fit(Trajectory(np.arange(13.0), np.full((13, 1), 3e154), goals=[[0.0]]))
+def test_bayesian_posterior_outside_the_domain():
+    """Positions and goals beyond the domain are refused, offline and streaming, naming the field."""
+    far = Trajectory(np.arange(13.0), np.full((13, 1), 3e154), goals=[[0.0]])
+    with pytest.raises(ValidationError, match=r"traj.x: \|value\| 3e\+154 .* beyond the domain"):
+        ps.BayesianGoalPosterior().fit(far)
+    near = Trajectory(np.arange(13.0), np.zeros((13, 1)))
+    with pytest.raises(ValidationError, match=r"goals: \|value\| 1e\+200"):
+        ps.BayesianGoalPosterior().fit(near, goals=[[1e200]])
+    with pytest.raises(ValidationError, match=r"x: \|value\| 1e\+200"):
+        ps.BayesianGoalFilter([[0.0]]).update(0.0, [1e200])
+    with pytest.raises(ValidationError, match=r"goals: \|value\| 1e\+200"):
+        ps.BayesianGoalFilter([[1e200]])
