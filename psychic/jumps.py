@@ -36,6 +36,7 @@ steepens the slope of even a jumpy record.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -276,7 +277,7 @@ _MIN_SAMPLES = 13  # the shortest record whose Q-ratio has two lags
 def jump_budget(expected: float, budget_z: float) -> int:
     """Most candidates a window may flag: the expected jump count plus ``budget_z`` Poisson
     standard deviations, plus one."""
-    return int(np.ceil(expected + budget_z * np.sqrt(expected) + 1.0))
+    return math.ceil(expected + budget_z * math.sqrt(expected) + 1.0)
 
 
 def _max_lag(n_samples: int, cap: int = 5) -> int:

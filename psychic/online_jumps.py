@@ -23,6 +23,7 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import NamedTuple
 
@@ -30,7 +31,7 @@ import numpy as np
 from scipy.special import chdtri
 
 from .jumps import jump_budget
-from .settle import SortedWindow
+from .settle import SortedWindow, sum_sequential
 
 __all__ = ["JumpStep", "StreamingJumpTest"]
 
@@ -73,53 +74,85 @@ class StreamingJumpTest:
     def reset(self) -> None:
         d = self.n_axes
         self._windows = [SortedWindow(self.window_steps) for _ in range(d)]
-        self._recent: deque[np.ndarray] = deque(maxlen=self.detrend_steps)
+        # Per-axis state in Python floats (each operation the IEEE one numpy would do; at D = 3
+        # numpy's per-call overhead is most of the cost). Velocities (m/s) of recent steps:
+        self._recent: deque[list[float]] = deque(maxlen=self.detrend_steps)
         # the last step's flags, residual signs and velocity, when it flagged any axis
-        self._flagged: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self.n_jumps = np.zeros(d)
-        self.calm_time = np.zeros(d)
+        self._flagged: tuple[list[bool], list[float], list[float]] | None = None
+        self._n_jumps = [0.0] * d
+        self._calm_time = [0.0] * d
         self.elapsed = 0.0
+
+    @property
+    def n_jumps(self) -> np.ndarray:
+        """Jumps flagged so far per axis (D,)."""
+        return np.array(self._n_jumps)
+
+    @property
+    def calm_time(self) -> np.ndarray:
+        """Seconds without a jump so far per axis (D,)."""
+        return np.array(self._calm_time)
 
     def update(self, d: np.ndarray, dt: float) -> JumpStep:
         """Test the step with increment ``d`` (D,) (m) over ``dt`` seconds."""
-        local = np.mean(self._recent, axis=0) if len(self._recent) >= 3 else np.zeros_like(d)
-        e = d - local * dt
+        ds = d.tolist()
+        vel = [a / dt for a in ds]
+        recent = self._recent
+        if len(recent) >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
+            n = len(recent)
+            local = [sum_sequential([row[a] for row in recent]) / n for a in range(self.n_axes)]
+        else:
+            local = [0.0] * self.n_axes
+        e = [a - m * dt for a, m in zip(ds, local, strict=True)]
         jump, sync, z = self._flags(e, dt)
+        sign = [_sign(v) for v in z]
         if self._flagged is not None:
-            flagged, sign, velocity = self._flagged
-            kink = flagged & (jump | (np.abs(z) > self.threshold)) & (np.sign(z) == sign)
-            if kink.any():  # a drift change, not two jumps: the local drift restarts from both steps
-                restart = 0.5 * (velocity + d / dt)
-                for k, v in enumerate(self._recent):
-                    self._recent[k] = np.where(kink, restart, v)
-                jump = jump & ~kink
-                sync = sync and bool(jump.all())
-        self._flagged = (jump, np.sign(z), d / dt) if jump.any() else None
-        self._recent.append(np.where(jump, local, d / dt))
+            flagged, old_sign, velocity = self._flagged
+            kink = [
+                f and (j or abs(v) > self.threshold) and s == o
+                for f, j, v, s, o in zip(flagged, jump, z, sign, old_sign, strict=True)
+            ]
+            if any(kink):  # a drift change, not two jumps: the local drift restarts from both steps
+                restart = [0.5 * (a + b) for a, b in zip(velocity, vel, strict=True)]
+                for k, row in enumerate(recent):
+                    recent[k] = [r if c else v for c, r, v in zip(kink, restart, row, strict=True)]
+                jump = [j and not c for j, c in zip(jump, kink, strict=True)]
+                sync = sync and all(jump)
+        self._flagged = (jump, sign, vel) if any(jump) else None
+        recent.append([m if j else v for j, m, v in zip(jump, local, vel, strict=True)])
         self.elapsed += dt
-        self.calm_time += np.where(jump, 0.0, dt)
-        self.n_jumps += jump
-        return JumpStep(e, jump, sync)
+        self._calm_time = [c if j else c + dt for c, j in zip(self._calm_time, jump, strict=True)]
+        self._n_jumps = [n + 1.0 if j else n for n, j in zip(self._n_jumps, jump, strict=True)]
+        return JumpStep(np.array(e), np.array(jump), sync)
 
-    def _flags(self, e: np.ndarray, dt: float) -> tuple[np.ndarray, bool, np.ndarray]:
-        u = e / np.sqrt(dt)
-        dim = u.shape[0]
-        z = np.zeros(dim)
-        in_budget = np.zeros(dim, dtype=bool)
-        rate = (self.n_jumps + self.prior_jump_rate * self.prior_time) / (self.elapsed + self.prior_time)
+    def _flags(self, e: list[float], dt: float) -> tuple[list[bool], bool, list[float]]:
+        root_dt = math.sqrt(dt)
+        dim = len(e)
+        z = [0.0] * dim
+        jump = [False] * dim
+        prior = self.prior_jump_rate * self.prior_time
+        span = self.elapsed + self.prior_time
         for a, w in enumerate(self._windows):
-            w.push(float(u[a]))
+            u = e[a] / root_dt
+            w.push(u)
             n = len(w)
             if n < self.min_window_steps:
                 continue
             med, mad = w.median_mad()
-            z[a] = (u[a] - med) / max(mad, 1e-12 * (abs(med) + 1.0), 1e-300)
-            expected = rate[a] * dt * n
-            in_budget[a] = 2 * w.tail_count(float(u[a])) - 1 <= jump_budget(expected, self.budget_z)
-        jump = in_budget & (np.abs(z) > self.threshold)
+            z[a] = za = (u - med) / max(mad, 1e-12 * (abs(med) + 1.0), 1e-300)
+            expected = (self._n_jumps[a] + prior) / span * dt * n
+            in_budget = 2 * w.tail_count(u) - 1 <= jump_budget(expected, self.budget_z)
+            jump[a] = in_budget and abs(za) > self.threshold
         sync = False
         if dim >= 2:
-            sync = bool(jump.all() or (np.sum(z**2) > self._chi and np.all(np.abs(z) >= self.sync_z)))
+            sync = all(jump) or (
+                sum_sequential([v * v for v in z]) > self._chi and all(abs(v) >= self.sync_z for v in z)
+            )
             if sync:
-                jump = np.ones(dim, dtype=bool)
+                jump = [True] * dim
         return jump, sync, z
+
+
+def _sign(v: float) -> float:
+    """``np.sign`` of a float."""
+    return 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)

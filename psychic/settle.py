@@ -112,19 +112,43 @@ class SortedWindow:
         return self._robust
 
     def _median_mad(self) -> tuple[float, float]:
-        a = np.asarray(self.srt)
-        n = a.size
-        med = 0.5 * (a[(n - 1) // 2] + a[n // 2])
-        dev = np.abs(a - med)
+        # The deviations |v - median| of the sorted values are two sorted runs, falling to the
+        # left of the median and rising to its right: the two middle order statistics of their
+        # union are found by bisection (O(log n)), the same values np.partition would select.
+        srt = self.srt
+        n = len(srt)
         lo, hi = (n - 1) // 2, n // 2
-        part = np.partition(dev, (lo, hi))
-        return float(med), _MAD * 0.5 * float(part[lo] + part[hi])
+        med = 0.5 * (srt[lo] + srt[hi])
+        split = bisect.bisect_left(srt, med)
+        return med, _MAD * 0.5 * (_kth_deviation(srt, split, med, lo) + _kth_deviation(srt, split, med, hi))
 
     def tail_count(self, v: float) -> int:
         """Window values at least as extreme as ``v`` on its side (``v`` itself included)."""
         left = bisect.bisect_right(self.srt, v)
         right = len(self.srt) - bisect.bisect_left(self.srt, v)
         return min(left, right)
+
+
+def _kth_deviation(srt: list[float], split: int, med: float, k: int) -> float:
+    """The ``k``-th smallest (0-based) of ``|v - med|`` over the sorted ``srt``, where
+    ``srt[:split] < med <= srt[split:]``: left deviations ``med - v`` rise leftwards from
+    ``split - 1``, right ones ``v - med`` rightwards from ``split`` (each exactly the value
+    ``abs(v - med)`` has: IEEE subtraction is antisymmetric)."""
+    m, n = split, len(srt) - split
+    # Take i values from the left run and k + 1 - i from the right: the smallest i whose next
+    # right value does not exceed the left run's i-th.
+    a, b = max(0, k + 1 - n), min(k + 1, m)
+    while a < b:
+        i = (a + b) // 2
+        j = k + 1 - i
+        if j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - i]:
+            a = i + 1
+        else:
+            b = i
+    j = k + 1 - a
+    left = med - srt[split - a] if a > 0 else -math.inf
+    right = srt[split + j - 1] - med if j > 0 else -math.inf
+    return left if left > right else right
 
 
 class Settled(NamedTuple):
@@ -156,12 +180,14 @@ class SettledScore:
     def reset(self) -> None:
         """Forget the stream."""
         d = self.n_axes
-        self._steps: deque[tuple[float, np.ndarray]] = deque()
-        self._sum = np.zeros(d)
-        self._sum2 = np.zeros(d)
+        # Per-axis state in Python floats: at D = 3 scalar arithmetic is several times faster
+        # than numpy's per-call overhead, and each operation is the same IEEE one.
+        self._steps: deque[tuple[float, list[float]]] = deque()
+        self._sum = [0.0] * d
+        self._sum2 = [0.0] * d
         self._calm = SortedWindow(self.history)  # calm SNR values, combined
         self._calm_axes = [SortedWindow(self.history) for _ in range(d)]
-        self._last: tuple[float, np.ndarray] | None = None
+        self._last: tuple[float, list[float]] | None = None
 
     def _mad(self, store: SortedWindow, fallback: float) -> float:
         if len(store) < 5:
@@ -171,38 +197,60 @@ class SettledScore:
 
     def update(self, t: float, x: np.ndarray) -> Settled:
         """Add the hand position ``x`` (D,) (m) at time ``t`` (s), after the previous sample."""
-        last, self._last = self._last, (t, x)
+        xs = x.tolist()
+        last, self._last = self._last, (t, xs)
         if last is None:
             zero = np.zeros(self.n_axes)
             return Settled(1.0, np.ones(self.n_axes), zero, zero)
-        v = (x - last[1]) / (t - last[0])
+        t0, x0 = last
+        step = t - t0
+        v = [(a - b) / step for a, b in zip(xs, x0, strict=True)]
         self._steps.append((t, v))
-        self._sum += v
-        self._sum2 += v * v
+        s1 = [a + b for a, b in zip(self._sum, v, strict=True)]
+        s2 = [a + b * b for a, b in zip(self._sum2, v, strict=True)]
         # Same window as window_bounds(..., "causal", min_count=3): within `window_s`, at least 3.
         while len(self._steps) > 3 and self._steps[0][0] <= t - self.window_s + 1e-9:
             _, old = self._steps.popleft()
-            self._sum -= old
-            self._sum2 -= old * old
+            s1 = [a - b for a, b in zip(s1, old, strict=True)]
+            s2 = [a - b * b for a, b in zip(s2, old, strict=True)]
+        self._sum, self._sum2 = s1, s2
         n = len(self._steps)
-        mean = self._sum / n
-        var = np.maximum(self._sum2 / n - mean**2, 0.0)
-        r, r_axes = _snr(mean, var)
-        r = float(r)
+        mean = [a / n for a in s1]
+        var = [max(b / n - m * m, 0.0) for b, m in zip(s2, mean, strict=True)]
+        r, r_axes = _snr_scalar(mean, var)
         root_n = math.sqrt(n)
         null95 = self._null_d / root_n
         if r <= null95:
             self._calm.push(r)
         s = _s_settled_scalar(r, null95, self._mad(self._calm, r))
         null1 = _NULL95_1D / root_n
-        s_axes = np.empty_like(r_axes)
-        for k, (store, rk) in enumerate(zip(self._calm_axes, r_axes.tolist(), strict=True)):
+        s_axes = []
+        for store, rk in zip(self._calm_axes, r_axes, strict=True):
             if rk <= null1:
                 store.push(rk)
-            s_axes[k] = _s_settled_scalar(rk, null1, self._mad(store, rk))
-        speed = math.sqrt(float(mean @ mean))
-        v_dir = mean / speed if speed > 0 else np.zeros_like(mean)
-        return Settled(s, s_axes, v_dir, mean)
+            s_axes.append(_s_settled_scalar(rk, null1, self._mad(store, rk)))
+        mean_arr = np.array(mean)
+        speed = math.sqrt(float(mean_arr @ mean_arr))
+        v_dir = mean_arr / speed if speed > 0 else np.zeros_like(mean_arr)
+        return Settled(s, np.array(s_axes), v_dir, mean_arr)
+
+
+def _snr_scalar(mean: list[float], var: list[float]) -> tuple[float, list[float]]:
+    """:func:`_snr` for one window, in Python floats (the same operations in the same order)."""
+    speed = math.sqrt(sum_sequential([m * m for m in mean]))
+    spread = math.sqrt(sum_sequential(var) / len(var))
+    tiny = 1e-12 + 1e-9 * max(spread, 0.0)
+    per_axis = [abs(m) / (math.sqrt(v) + tiny) for m, v in zip(mean, var, strict=True)]
+    return speed / (spread + tiny), per_axis
+
+
+def sum_sequential(values: list[float]) -> float:
+    """``values[0] + values[1] + ...`` left to right: numpy's sum of fewer than eight values
+    (Python's ``sum`` of floats compensates the rounding, so it can differ in the last bit)."""
+    out = values[0]
+    for v in values[1:]:
+        out += v
+    return out
 
 
 def _s_settled_scalar(r: float, null95: float, mad: float) -> float:
