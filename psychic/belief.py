@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +62,14 @@ class Belief:
         cohort's two-goal records).
         The same in every mode; goal-det's label is its majority goal. Shape (0,) without known
         goals (and by default, for a belief built by hand).
+    km_moments : (4, D), optional
+        The raw windowed moments ``M1, M2, M4, M6`` that ``km`` is computed from (eq 8–9), for
+        code that collects them in bulk (:func:`psychic.online_km.km_summary` gives ``km`` from
+        them); None for a belief built by hand.
+
+    The online inference computes ``km``, ``model`` and ``prediction`` when they are first read
+    (:meth:`deferred`), from the values of the sample's update: a loop that never reads them
+    does not pay for them, and what it reads is what an eager belief would hold.
     """
 
     t: float
@@ -78,3 +88,29 @@ class Belief:
     prediction: np.ndarray = field(repr=False)
     horizon: float = 0.0
     goal_probs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    km_moments: np.ndarray | None = field(default=None, repr=False)
+
+    @classmethod
+    def deferred(cls, lazy: dict[str, Callable[[], Any]], **values: Any) -> Belief:
+        """A belief with the fields in ``lazy`` computed by their callables on first access
+        (then kept), the others given in ``values`` (trusted: no checks)."""
+        obj = object.__new__(cls)
+        for name, value in values.items():
+            object.__setattr__(obj, name, value)
+        object.__setattr__(obj, "_lazy", dict(lazy))
+        return obj
+
+    def __getattr__(self, name: str) -> Any:
+        # Reached only when normal lookup fails: a deferred field not yet computed.
+        lazy = self.__dict__.get("_lazy")
+        if not lazy or name not in lazy:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = lazy.pop(name)()
+        object.__setattr__(self, name, value)
+        return value
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle and copy the computed values, never the callables."""
+        for name in list(self.__dict__.get("_lazy", ())):
+            getattr(self, name)
+        return {k: v for k, v in self.__dict__.items() if k != "_lazy"}

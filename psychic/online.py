@@ -28,6 +28,7 @@ model's :meth:`~psychic.NLLOperator.predict` for NLL.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,7 @@ from .goals import (
 )
 from .linear import LinearOperator
 from .online_jumps import StreamingJumpTest
-from .online_km import StreamingKM
+from .online_km import StreamingKM, km_summary
 from .online_nll import StreamingNLL
 from .online_sindy import StreamingSindy
 from .operator import OperatorModel
@@ -321,21 +322,35 @@ class OnlineInference:
         else:
             s2 = lam = jv = np.zeros(dim)
         self._jump_sizes = np.sqrt(jv)  # the next step's jump push (eq 13), causal
+        lazy: dict[str, Callable[[], Any]] = {}
+        eager: dict[str, Any] = {}
         if self.model == "sindy":
-            coef = self._sindy.coef
-            model: OperatorModel = SindyOperator.from_coefficients(
-                self._powers, coef.copy(), s2, lam, jv, axes=default_axes(dim), degree=self.degree
-            )
-            # zero-mean jumps: the MAP of the held-drift density is its mean
-            prediction = x + np.einsum("ap,ap->a", self._theta, coef) * h
+            theta, coef, x_now = self._theta, self._sindy.coef.copy(), x.copy()  # refits write coef in place
+
+            def model() -> OperatorModel:
+                return SindyOperator.from_coefficients(
+                    self._powers, coef, s2, lam, jv, axes=default_axes(dim), degree=self.degree
+                )
+
+            def prediction() -> np.ndarray:  # zero-mean jumps: the held-drift density's MAP is its mean
+                return x_now + np.einsum("ap,ap->a", theta, coef) * h
+
+            lazy = {"model": model, "prediction": prediction}
         elif self._nll.model is not None:
-            model = self._nll.model
-            prediction = model.predict(x[None], self._goal[None], h)[0]
+            nll = self._nll.model
+            eager = {"model": nll, "prediction": nll.predict(x[None], self._goal[None], h)[0]}
         else:  # before the first NLL fit: no drift, the stream's own noise terms
             law = {"theta": 0.0, "diffusion": np.maximum(s2, OperatorModel.var_floor), "jump_rate": lam}
-            model = LinearOperator({**law, "jump_var": jv}, goals=self.goals)
-            prediction = x.copy()
-        return Belief(
+            linear = LinearOperator({**law, "jump_var": jv}, goals=self.goals)
+            eager = {"model": linear, "prediction": x.copy()}
+        moments = self._km.moments()
+        if moments is not None:
+            moments.setflags(write=False)  # km is computed from it later
+        lazy["km"] = lambda: km_summary(moments, dim)
+        # The deferred fields (km, and the SINDy snapshot's model and prediction) are computed
+        # from these values when first read: a loop that reads none of them skips their cost.
+        return Belief.deferred(
+            lazy,
             t=t,
             n_samples=self.n_samples_ + 1,
             goal=self._goal.copy(),
@@ -348,10 +363,9 @@ class OnlineInference:
             settled_axes=np.asarray(s_axes, dtype=float).copy(),
             velocity=self._velocity.copy(),
             dynamic_goal=self._g.copy(),
-            km=self._km.summary(),
-            model=model,
-            prediction=prediction,
             horizon=h,
+            km_moments=moments,
+            **eager,
         )
 
     def run(self, traj: Any) -> list[Belief]:

@@ -9,7 +9,7 @@ import numpy as np
 from .jump_law import jump_parameters
 from .kramers_moyal import KMSummary
 
-__all__ = ["StreamingKM"]
+__all__ = ["StreamingKM", "km_summary"]
 
 
 class StreamingKM:
@@ -34,10 +34,23 @@ class StreamingKM:
             self._sum -= old
             self._time -= old_dt
 
+    def moments(self) -> np.ndarray | None:
+        """The window's raw moments ``M1, M2, M4, M6`` (4, D), a new array; None before the first step."""
+        if not self._steps:
+            return None
+        return self._sum / max(self._time, 1e-300)
+
     def summary(self) -> KMSummary:
         """The window's moments and eq 8–9 parameters (zeros before the first step)."""
-        if not self._steps:
-            return KMSummary(*(np.zeros(self.n_axes),) * 7)
-        m1, m2, m4, m6 = self._sum / max(self._time, 1e-300)
-        jv, lam, s2 = jump_parameters(m2, m4, m6)
-        return KMSummary(m1=m1, m2=m2, m4=m4, m6=m6, jump_var=jv, jump_rate=lam, diffusion=s2)
+        return km_summary(self.moments(), self.n_axes)
+
+
+def km_summary(moments: np.ndarray | None, n_axes: int) -> KMSummary:
+    """``Belief.km`` from the raw moments ``M1, M2, M4, M6`` (..., 4, D), each field (..., D);
+    all zeros for None (no step yet). Elementwise, so rows stacked from many beliefs give each
+    belief's own values."""
+    if moments is None:
+        return KMSummary(*(np.zeros(n_axes),) * 7)
+    m1, m2, m4, m6 = (moments[..., i, :] for i in range(4))
+    jv, lam, s2 = jump_parameters(m2, m4, m6)
+    return KMSummary(m1=m1, m2=m2, m4=m4, m6=m6, jump_var=jv, jump_rate=lam, diffusion=s2)

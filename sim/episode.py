@@ -25,6 +25,7 @@ import numpy as np
 from psychic import OnlineInference, Trajectory
 from psychic._validation import RNGLike, as_positive, check_rng
 from psychic.exceptions import ValidationError
+from psychic.online_km import km_summary
 
 from .controllers import CONTROLLER_NAMES, controller_name, make_controller, scene_config
 from .metrics import EpisodeMetrics, episode_metrics
@@ -300,7 +301,9 @@ class _Buffers:
             "plan": np.full((n, horizon + 1, 3), np.nan), "rollout": np.full((n, horizon + 1, 3), np.nan),
             "object_p": nan3() if scene.task == "pick-place" else None, "grasped": np.zeros(n, bool),
         }  # fmt: skip
-        self.km = {f: nan3() for f in _KM_FIELDS}
+        # Beliefs' raw KM moments (n, 4, 3); their eq 8-9 terms are computed in one go by finish.
+        self.km_moments = np.full((n, 4, 3), np.nan)
+        self.km_empty = np.zeros(n, bool)  # a belief before the first step: km all zeros
         self.stage = np.zeros((n, len(_STAGES)))
         self.events: list[tuple[int, str]] = []
         self.models: dict[int, Any] = {}
@@ -318,8 +321,10 @@ class _Buffers:
             a["goal_weights"][k], a["belief_jump"][k] = belief.goal_weights, belief.jump
             a["belief_sync"][k], a["settled"][k] = belief.synchronous, belief.settled
             a["dynamic_goal"][k] = belief.dynamic_goal
-            for f in _KM_FIELDS:
-                self.km[f][k] = getattr(belief.km, f)
+            if belief.km_moments is None:
+                self.km_empty[k] = True
+            else:
+                self.km_moments[k] = belief.km_moments
         if cmd is not None:
             a["alpha"][k], a["status"][k], a["fallback"][k] = cmd.alpha, cmd.status, cmd.fallback or ""
             a["solve_time"][k], a["step_time"][k] = cmd.solve_time, cmd.step_time
@@ -336,11 +341,24 @@ class _Buffers:
         arrays = {key: (None if val is None else _frozen(val[:n])) for key, val in self.a.items()}
         return EpisodeRecord(
             **arrays,
-            km={f: _frozen(v[:n]) for f, v in self.km.items()},
+            km={f: _frozen(v) for f, v in self._km(n).items()},
             events=list(self.events),
             stage_time=_frozen(self.stage[:n]),
             models=dict(self.models),
         )
+
+    def _km(self, n: int) -> dict[str, np.ndarray]:
+        """``Belief.km`` per step (NaN before the first belief), the same values each belief's
+        own ``km`` holds (the eq 8-9 terms are elementwise)."""
+        out = {f: np.full((n, 3), np.nan) for f in _KM_FIELDS}
+        moments = self.km_moments[:n]
+        have = np.all(np.isfinite(moments), axis=(1, 2))
+        if have.any():
+            for f, v in zip(_KM_FIELDS, km_summary(moments[have], 3), strict=True):
+                out[f][have] = v
+        for f in _KM_FIELDS:
+            out[f][self.km_empty[:n]] = 0.0
+        return out
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""The streaming parts of OnlineInference against plain numpy references, bit for bit.
+"""The streaming parts of OnlineInference against plain numpy references, bit for bit; the
+belief's deferred fields against the values read at once.
 
 The streaming settledness and jump test keep their per-axis state in Python floats and the
 sorted windows find their MAD by bisection; the references below are the same rules written
@@ -10,6 +11,7 @@ so the results must be equal, not merely close.
 from __future__ import annotations
 
 import math
+import pickle
 from collections import deque
 
 import numpy as np
@@ -17,10 +19,13 @@ import pytest
 from scipy.special import chdtri
 
 from psychic.jumps import jump_budget
+from psychic.online import Belief, OnlineInference
 from psychic.online_jumps import StreamingJumpTest
+from psychic.online_km import km_summary
 from psychic.settle import SettledScore, SortedWindow
 
 _MAD = 1.482602218505602
+DT = 0.05
 JUMP_KW = dict(
     window_steps=200, threshold=3.25, budget_z=3.0, sync_alpha=1e-3, sync_z=2.0, prior_jump_rate=0.3,
     prior_time=5.0, min_window_steps=20, detrend_steps=10,
@@ -184,3 +189,35 @@ def test_sorted_window_median_mad_equals_numpy(kind):
         w.push(v)
         kept.append(v)
         assert w.median_mad() == np_median_mad(list(kept))
+
+
+def test_deferred_fields_hold_the_values_of_their_update(sim):
+    """km, model and prediction are computed when first read: read at once after each update
+    or only after the whole stream (refits in between), or after a pickle round trip of an
+    unread belief, they are the same bits; km is km_summary of km_moments and the windowed
+    moments of StreamingKM at that sample."""
+    traj = sim("change-of-mind", 5, duration=15.0).trajectory
+    oi = OnlineInference(DT, traj.goals, "det", refit_every=3)
+    eager, windows = [], []
+    for t, x in zip(traj.t, traj.x, strict=True):
+        b = oi.update(t, x)
+        eager.append((b.km, b.model, b.prediction))
+        windows.append(oi._km.summary())
+    late = oi.run(traj)
+    shipped = pickle.loads(pickle.dumps(oi.run(traj)[-60:]))
+    assert all("_lazy" not in vars(b) for b in shipped)
+    for (km, model, prediction), window, b in zip(eager, windows, late, strict=True):
+        assert all(np.array_equal(u, v) for u, v in zip(km, b.km, strict=True))
+        assert all(np.array_equal(u, v) for u, v in zip(window, b.km, strict=True))
+        assert np.array_equal(model.parameter_vector(), b.model.parameter_vector())
+        assert np.array_equal(prediction, b.prediction)
+        assert b.model is b.model  # computed once, then kept
+    for b, s in zip(late[-60:], shipped, strict=True):
+        for name in Belief.__dataclass_fields__:
+            u, v = getattr(b, name), getattr(s, name)
+            if name == "model":
+                assert np.array_equal(u.parameter_vector(), v.parameter_vector())
+            elif name != "km":
+                assert np.array_equal(u, v), name
+        assert all(np.array_equal(u, v) for u, v in zip(km_summary(s.km_moments, 3), s.km, strict=True))
+    assert late[0].km_moments is None and not any(np.any(v) for v in late[0].km)

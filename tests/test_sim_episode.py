@@ -174,3 +174,30 @@ def test_bad_episode_arguments():
         run_episode("single-goal", op, "direct")
     with pytest.raises(ValidationError, match="operator"):
         run_episode(scene, "jdd", "direct")
+
+
+def test_recorded_beliefs_are_the_inference_on_the_hand_track():
+    """The record's belief columns, KM terms included (computed in one go from the beliefs' raw
+    moments when the episode ends), are bit for bit what OnlineInference gives on the hand
+    track, step by step; NaN before the first belief."""
+    from psychic.sim.episode import INFERENCE_DEFAULTS
+
+    from psychic import OnlineInference
+
+    scene = make_scene("two-goal")
+    ep = run_episode(scene, SimulatedOperator(dropout=0.2), "direct", seed=8, max_duration=6.0)
+    rec = ep.record
+    inference = OnlineInference(scene.control_dt, scene.known_goals, "det", **INFERENCE_DEFAULTS)
+    beliefs = inference.run(ep.hand_track)
+    which = np.cumsum(rec.fresh) - 1  # the belief in force at each step
+    assert rec.fresh.sum() == len(beliefs) and not rec.fresh.all()  # dropouts: steps without one
+    for k in range(rec.n_steps):
+        if which[k] < 0:
+            assert np.all(np.isnan(rec.settled[k])) and all(np.all(np.isnan(v[k])) for v in rec.km.values())
+            continue
+        b = beliefs[which[k]]
+        assert rec.settled[k] == b.settled and rec.belief_index[k] == b.goal_index
+        np.testing.assert_array_equal(rec.dynamic_goal[k], b.dynamic_goal)
+        np.testing.assert_array_equal(rec.goal_weights[k], b.goal_weights)
+        for f, values in rec.km.items():
+            np.testing.assert_array_equal(values[k], getattr(b.km, f), err_msg=f)
