@@ -56,7 +56,7 @@ def confidence_ramp(confidence: float, lo: float, hi: float) -> float:
 
 def _finite(value: Any, d: int) -> list[float] | None:
     """``value`` as D finite floats, or None (D is small: Python floats are faster here)."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (d,):
+    if type(value) is np.ndarray and value.shape == (d,) and value.dtype == np.float64:
         out = value.tolist()  # the common case, without a conversion
     else:
         try:
@@ -93,7 +93,11 @@ def goal_probabilities(belief: Any) -> Any:
 
 def _jump_memory(belief: Any, config: MPCConfig, memory: JumpMemory, t_belief: float) -> JumpMemory:
     """The memory after ``belief``: a jump flagged at a newer time replaces or deepens it."""
-    jump = _finite(getattr(belief, "jump", None), config.n_axes)
+    jump = getattr(belief, "jump", None)
+    if type(jump) is np.ndarray and jump.dtype == np.bool_ and jump.shape == (config.n_axes,):
+        jump = jump.tolist()  # the common case: D booleans, finite by their type
+    else:
+        jump = _finite(jump, config.n_axes)
     if jump is None or not any(jump) or not math.isfinite(t_belief) or t_belief <= memory.t:
         return memory
     depth = config.sync_jump_depth if bool(getattr(belief, "synchronous", False)) else config.jump_depth
@@ -111,11 +115,15 @@ def _confidence(belief: Any, config: MPCConfig, settled: float) -> tuple[float, 
         if not math.isfinite(settled) or settled <= config.disc_settled:
             return (settled if math.isfinite(settled) else 0.0), 0.0, "discovered goal not settled"
         return settled, confidence_ramp(settled, config.disc_settled, 1.0), ""
-    try:
-        weights = np.asarray(goal_probabilities(belief), dtype=float).reshape(-1).tolist()
-    except (TypeError, ValueError):
-        weights = []
-    if not weights or not all(math.isfinite(w) for w in weights):
+    probs = goal_probabilities(belief)
+    if type(probs) is np.ndarray and probs.ndim == 1 and probs.dtype == np.float64:
+        weights = probs.tolist()  # the common case, without a conversion
+    else:
+        try:
+            weights = np.asarray(probs, dtype=float).reshape(-1).tolist()
+        except (TypeError, ValueError):
+            weights = []
+    if not weights or not all(map(math.isfinite, weights)):
         return 0.0, 0.0, "goal weights missing or not finite"
     top = sorted(weights, reverse=True)
     if config.confidence == "top":

@@ -22,6 +22,7 @@ in :attr:`Gate.stats`.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from typing import Any, NamedTuple
 
@@ -107,7 +108,7 @@ class Gate:
         for name, arr in (("plan", prop.plan), ("accelerations", prop.accels), ("rollout", prop.rollout)):
             if arr is not None and not sane(arr):
                 return f"{name} not finite or insane"
-        if not np.isfinite(prop.violation) or prop.violation > self.config.bound_tol:
+        if not math.isfinite(prop.violation) or prop.violation > self.config.bound_tol:
             return f"constraints violated by {prop.violation:.3g}"
         return ""
 
@@ -155,7 +156,9 @@ class Gate:
         st["fallback"]["none" if fallback is None else fallback] += 1
         self.u_prev = u
         arb = prop.arbitration
-        rollout = prop.rollout if prop.rollout is not None and sane(prop.rollout) else None
+        rollout = prop.rollout  # a passed proposal's rollout is sane or None (check)
+        if reason and rollout is not None and not sane(rollout):
+            rollout = None
         if rollout is None:
             held = inp.hand if inp.hand_ok else p
             rollout = np.repeat(held[None, :], cfg.horizon + 1, axis=0)

@@ -51,22 +51,33 @@ def clip_command(
     lo_box, hi_box = config.workspace
     out = []
     # per axis in Python floats: D is 3, and a dozen float operations beat as many ufunc calls;
-    # each intersection written out (a function call per bound costs more than the bound)
+    # each intersection written out (a function call or a loop per bound costs more than the bound)
     for ui, pi, vi, wi, b_lo, b_hi in zip(
         u.tolist(), p.tolist(), v.tolist(), u_prev.tolist(), lo_box, hi_box, strict=True
     ):
         lo, hi = -a, a
-        for lo2, hi2 in (
-            ((-vmax - vi) / dt, (vmax - vi) / dt),
-            ((b_lo - (pi + vi * dt)) * k, (b_hi - (pi + vi * dt)) * k),
-            (wi - j, wi + j),
-        ):
-            if hi2 < lo:
-                hi = lo
-            elif lo2 > hi:
-                lo = hi
-            else:
-                lo, hi = max(lo, lo2), min(hi, hi2)
+        lo2, hi2 = (-vmax - vi) / dt, (vmax - vi) / dt  # the speed after the step
+        if hi2 < lo:
+            hi = lo
+        elif lo2 > hi:
+            lo = hi
+        else:
+            lo, hi = (lo2 if lo2 > lo else lo), (hi2 if hi2 < hi else hi)
+        reach = pi + vi * dt  # the workspace after the step
+        lo2, hi2 = (b_lo - reach) * k, (b_hi - reach) * k
+        if hi2 < lo:
+            hi = lo
+        elif lo2 > hi:
+            lo = hi
+        else:
+            lo, hi = (lo2 if lo2 > lo else lo), (hi2 if hi2 < hi else hi)
+        lo2, hi2 = wi - j, wi + j  # the jerk
+        if hi2 < lo:
+            hi = lo
+        elif lo2 > hi:
+            lo = hi
+        else:
+            lo, hi = (lo2 if lo2 > lo else lo), (hi2 if hi2 < hi else hi)
         out.append(min(max(ui, lo), hi))
     return np.array(out)
 

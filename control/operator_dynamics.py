@@ -165,18 +165,30 @@ class OperatorDynamics:
             ["mean", "var"],
         )
         self._buffer = None
+        self._last_model: Any = None  # parameters_for's last model and whether its structure matched
+        self._last_match = False
 
     def parameters_for(self, model: Any) -> np.ndarray | None:
-        """``model.parameter_vector()`` when ``model`` shares the built structure, else None."""
+        """``model.parameter_vector()`` when ``model`` shares the built structure, else None.
+
+        Whether the structure matches is kept for the last model object asked about (a
+        belief held over several control steps is not compared again); its coefficients
+        are read on every call.
+        """
         if model is None or self.structure is None or self.parameters.size == 0:
             return None
         try:
-            if model.casadi_structure() != self.structure:
+            if model is not self._last_model:
+                self._last_match = bool(model.casadi_structure() == self.structure)
+                self._last_model = model
+            if not self._last_match:
                 return None
-            p = np.asarray(model.parameter_vector(), dtype=float).reshape(-1)
+            p = model.parameter_vector()
+            if type(p) is not np.ndarray or p.dtype != np.float64 or p.ndim != 1:
+                p = np.asarray(p, dtype=float).reshape(-1)
         except Exception:  # a snapshot that cannot report its coefficients is not followed
             return None
-        if p.shape != self.parameters.shape or not np.all(np.isfinite(p)):
+        if p.shape != self.parameters.shape or not np.isfinite(p).all():
             return None
         return p
 

@@ -63,6 +63,7 @@ class QPStructure(NamedTuple):
     goal_weight: float
     jerk_weight: float
     shift_index: np.ndarray  # z[shift_index] = the solution one step on (last step repeated)
+    px_p_leading: bool = False  # px_p_slots and px_p_order are both 0..N D - 1
 
 
 class QPData(NamedTuple):
@@ -121,12 +122,16 @@ def build_qp(config: MPCConfig) -> QPStructure:
     P = sp.csc_matrix((values[px_order], P.indices.copy(), P.indptr.copy()), shape=(nz, nz))
     px_p_slots = np.flatnonzero(px_order < nd)
     px_p_order = px_order[px_p_slots]
+    # P is CSC with the p block first, so its position diagonal leads P.data in z's order:
+    # qp_data then writes it as a slice, not through the index maps
+    leading = bool(np.array_equal(px_p_slots, np.arange(nd)) and np.array_equal(px_p_order, np.arange(nd)))
     step = np.minimum(np.arange(n) + 1, n - 1)  # block row k takes row k+1; the last repeats
     within = (step[:, None] * d + np.arange(d)).ravel()
     shift_index = np.concatenate([within, nd + within, 2 * nd + within])
     return QPStructure(
         d, n, dt, P, A, l, u, ps, vs, as_, px_order, px_p_slots, px_p_order, a_diag, a_off,
         slice(0, d), slice(nd, nd + d), slice(5 * nd, 5 * nd + d), config.goal_weight, S, shift_index,
+        leading,
     )  # fmt: skip
 
 
@@ -242,9 +247,12 @@ def qp_data(
     # fresh arrays: the values are kept (LastProblem, the reference solve) after the step
     Px, q, l, u = qp.P.data.copy(), np.zeros(3 * nd), qp.l.copy(), qp.u.copy()  # noqa: E741
     # P's position diagonal 2 (w + alpha Q) in the order of P.data; the acceleration block is fixed
-    Px[qp.px_p_slots] = 2.0 * (weights.ravel()[qp.px_p_order] + aq)
+    if qp.px_p_leading:
+        Px[:nd] = 2.0 * (weights.reshape(-1) + aq)
+    else:
+        Px[qp.px_p_slots] = 2.0 * (weights.ravel()[qp.px_p_order] + aq)
     wt = weights * target
-    c = float((wt * target).sum())
+    c = float(wt.reshape(-1) @ target.reshape(-1))
     if goal is None:
         np.multiply(wt.reshape(-1), -2.0, out=q[:nd])
     else:
@@ -252,7 +260,7 @@ def qp_data(
         c += aq * float((goal * goal).sum()) * (n if goal.ndim == 1 else 1)
     a0 = qp.a_slice.start
     a_prev_s = qp.dt**2 * a_prev  # the previous command in the scaled unit
-    q[a0 : a0 + d] = -2.0 * qp.jerk_weight * a_prev_s
+    q[a0 : a0 + d] = (-2.0 * qp.jerk_weight) * a_prev_s
     c += qp.jerk_weight * float(a_prev_s @ a_prev_s)
     l[:d] = u[:d] = p0 + qp.dt * v0  # rows of p_1 = p_0 + V_0 + A_0 / 2
     l[nd : nd + d] = u[nd : nd + d] = v0  # rows of (V_1 - A_0) / dt = v_0
@@ -275,7 +283,9 @@ def split_solution(
     """Plan positions (N+1, D) from ``p0`` (m), velocities (N, D) (m/s) and accelerations (N, D)
     (m/s²) of a solution ``z`` (its velocity and acceleration blocks are scaled by dt and dt²)."""
     d, n = qp.n_axes, qp.horizon
-    plan = np.vstack([p0, z[qp.p_slice].reshape(n, d)])
+    plan = np.empty((n + 1, d))
+    plan[0] = p0
+    plan[1:] = z[qp.p_slice].reshape(n, d)
     return plan, z[qp.v_slice].reshape(n, d) / qp.dt, z[qp.a_slice].reshape(n, d) / qp.dt**2
 
 
@@ -284,4 +294,4 @@ def violation(qp: QPStructure, data: QPData, z: np.ndarray, A: sp.spmatrix | Non
 
     ``A`` is ``qp.A`` in another sparse format (CSR multiplies a vector a little faster)."""
     az = (qp.A if A is None else A) @ z
-    return float(max(np.max(data.l - az), np.max(az - data.u), 0.0))
+    return max(float(np.maximum(data.l - az, az - data.u).max()), 0.0)

@@ -26,6 +26,8 @@ from typing import NamedTuple
 import numpy as np
 import osqp
 
+from psychic.exceptions import SolverError
+
 from .config import MPCConfig
 from .qp import QPData, QPStructure
 
@@ -48,7 +50,6 @@ class OSQPSolver:
     """OSQP set up once on a :class:`~psychic.control.qp.QPStructure`; values updated per step."""
 
     def __init__(self, qp: QPStructure, config: MPCConfig) -> None:
-        self._osqp = osqp
         self.qp = qp
         self.accept_inaccurate = config.accept_inaccurate
         self._solver = osqp.OSQP()
@@ -59,13 +60,16 @@ class OSQPSolver:
             adaptive_rho_interval=25,
         )  # fmt: skip
         self._Px = qp.P.data.copy()
-        self._solved = {osqp.SolverStatus.OSQP_SOLVED}
-        self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+        solved, inaccurate = osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+        # per status value: (name, solved, inaccurate), formed once instead of an enum per solve
+        self._status = {
+            int(st): (st.name.removeprefix("OSQP_").lower(), st == solved, st == inaccurate)
+            for st in osqp.SolverStatus
+        }
         ext = getattr(self._solver, "_solver", None)
         needed = ("update_data_vec", "warm_start", "solve", "info", "solution")
         self._ext = ext if ext is not None and all(hasattr(ext, a) for a in needed) else None
         self._zeros_x, self._zeros_y = np.zeros(qp.P.shape[0]), np.zeros(qp.A.shape[0])
-        self._names = {s: s.name.removeprefix("OSQP_").lower() for s in osqp.SolverStatus}
 
     @staticmethod
     def valid(data: QPData) -> bool:
@@ -75,7 +79,8 @@ class OSQPSolver:
 
     def update(self, data: QPData) -> bool:
         """Load ``data``; False (nothing loaded) when it is not :meth:`valid`."""
-        same_p = np.array_equal(data.Px, self._Px)  # the loaded P is finite: no need to check it again
+        # the loaded P is finite: no need to check it again
+        same_p = data.Px.shape == self._Px.shape and bool((data.Px == self._Px).all())
         finite = bool(np.isfinite(data.q).all() and (data.l <= data.u).all())
         if not (finite and (same_p or np.isfinite(data.Px).all())):
             return False
@@ -106,10 +111,11 @@ class OSQPSolver:
         else:
             res = self._solver.solve(raise_error=False)
             x, y, status_val, run_time = res.x, res.y, res.info.status_val, res.info.run_time
-        status = self._osqp.SolverStatus(status_val)
-        inaccurate = status == self._inaccurate
-        acceptable = status in self._solved or (inaccurate and self.accept_inaccurate)
+        try:
+            name, solved, inaccurate = self._status[status_val]
+        except KeyError:
+            raise SolverError(f"OSQP returned the status value {status_val!r}, not a SolverStatus") from None
+        acceptable = solved or (inaccurate and self.accept_inaccurate)
         return SolveResult(
-            np.array(x, dtype=float), np.array(y, dtype=float), self._names[status], acceptable, inaccurate,
-            float(run_time),
-        )  # fmt: skip
+            np.array(x, dtype=float), np.array(y, dtype=float), name, acceptable, inaccurate, float(run_time)
+        )

@@ -51,13 +51,14 @@ class RolloutTrust:
 
     def reset(self) -> None:
         """Forget the stored rollouts and the errors (back to the prior)."""
-        self.mse = np.full((self.n, self.d), self.prior)
+        # row k holds mse_k (row 0 unused): a k-step error updates row k without an index shift
+        self._mse = np.full((self.n + 1, self.d), self.prior)
+        self.mse = self._mse[1:]  # (N, D), a view
         # the last N rollouts in a ring: their sample times (NaN: empty, never scored) and means
         self._times = np.full(self.n, np.nan)
         self._means = np.zeros((self.n, self.n + 1, self.d))
         self._next = 0
         self._last_t = -math.inf
-        self._slots = np.arange(self.n)
 
     def observe(self, t: float, hand: np.ndarray) -> None:
         """Score the stored rollouts against the hand sample ``hand`` (D,) taken at ``t`` (s).
@@ -71,15 +72,15 @@ class RolloutTrust:
         self._last_t = t
         steps = (t - self._times) / self.dt
         k = np.rint(steps)
-        ok = (k >= 1) & (k <= self.n) & (np.abs(steps - k) < 0.25)
-        if not ok.any():
+        slots = ((np.abs(steps - k) < 0.25) & (k >= 1) & (k <= self.n)).nonzero()[0]
+        if slots.size == 0:
             return
-        slots, k = self._slots[ok], k[ok].astype(int)
+        k = k[slots].astype(np.intp)
         err = hand - self._means[slots, k]
-        rows = self.mse[k - 1]
+        rows = self._mse[k]
         # an error beyond the prior's is no more untrusted than the prior: clipped, one wild
         # rollout of an unidentified model does not outlive the memory
-        self.mse[k - 1] = rows + self.rate * (np.minimum(err * err, self.prior) - rows)
+        self._mse[k] = rows + self.rate * (np.minimum(err * err, self.prior) - rows)
 
     def remember(self, t: float, mean: np.ndarray) -> None:
         """Store the rollout ``mean`` (N+1, D) made from the hand sample taken at ``t`` (s)."""
@@ -92,7 +93,9 @@ class RolloutTrust:
     def trust(self, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
         """tau (N, D) in [0, 1] for the rollout ``mean``, ``var`` (N+1, D) (module docstring)."""
         tau = self.scale / (self.scale + np.maximum(var[1:], self.mse))
-        outside = np.any((mean[1:] < self.lo) | (mean[1:] > self.hi), axis=1)
-        if outside.any():
-            tau[int(np.argmax(outside)) :] = 0.0
+        m = mean[1:]
+        # the row indices of the out-of-box entries, ascending (C order): the first is the step
+        rows = ((m < self.lo) | (m > self.hi)).nonzero()[0]
+        if rows.size:
+            tau[rows[0] :] = 0.0
         return tau
