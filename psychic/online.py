@@ -288,23 +288,27 @@ class OnlineInference:
             self._nll.update(t, x)
         return self._belief(t, x, jump, sync, s, s_axes)
 
-    def _noise_terms(self) -> tuple[np.ndarray, np.ndarray]:
-        """sigma² and sigma_b² (D,) of the stream so far.
+    def _noise_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """sigma², sigma_b² and lambda (D,) of the stream so far.
 
         sigma²: the residual power of the calm steps per second (the current SINDy fit's
         residual, from the dt²-weighted sums; the local-drift residual with NLL). sigma_b²: the
-        mean squared residual of the jump steps less one step's diffusion.
+        mean squared residual of the jump steps less one step's diffusion. lambda: jumps per
+        second. Per axis in Python floats (numpy's operations, a fraction of its overhead).
         """
         if self.model == "sindy":
             calm, jumps = self._sindy.residual_power()
         else:
             calm, jumps = self._calm_e2, self._jump_e2
-        counts = self._jumps
-        s2 = calm / np.maximum(counts.calm_time, 1e-300)
-        mean_dt = counts.elapsed / max(self.n_samples_, 1)
-        per_jump = jumps / np.maximum(counts.n_jumps, 1.0)
-        jv = np.where(counts.n_jumps > 0, np.maximum(per_jump - s2 * mean_dt, 0.0), 0.0)
-        return s2, jv
+        n_jumps, calm_time, elapsed = self._jumps.counts()
+        mean_dt = elapsed / max(self.n_samples_, 1)
+        s2 = [c / max(ct, 1e-300) for c, ct in zip(calm.tolist(), calm_time, strict=True)]
+        jv = [
+            max(j / max(nj, 1.0) - v * mean_dt, 0.0) if nj > 0 else 0.0
+            for j, nj, v in zip(jumps.tolist(), n_jumps, s2, strict=True)
+        ]
+        lam = [nj / max(elapsed, 1e-300) for nj in n_jumps]
+        return np.array(s2), np.array(jv), np.array(lam)
 
     def _belief(
         self, t: float, x: np.ndarray, jump: np.ndarray, sync: bool, s: float, s_axes: np.ndarray
@@ -317,8 +321,7 @@ class OnlineInference:
         h = self.horizon
         self._theta = self._sindy.features(x, self._goal)  # the next step's library rows
         if self.n_samples_:
-            s2, jv = self._noise_terms()
-            lam = self._jumps.n_jumps / max(self._jumps.elapsed, 1e-300)
+            s2, jv, lam = self._noise_terms()
         else:
             s2 = lam = jv = np.zeros(dim)
         self._jump_sizes = np.sqrt(jv)  # the next step's jump push (eq 13), causal

@@ -93,6 +93,10 @@ class StreamingJumpTest:
         """Seconds without a jump so far per axis (D,)."""
         return np.array(self._calm_time)
 
+    def counts(self) -> tuple[list[float], list[float], float]:
+        """``(n_jumps, calm_time, elapsed)`` as Python floats (per-axis lists, seconds)."""
+        return list(self._n_jumps), list(self._calm_time), self.elapsed
+
     def update(self, d: np.ndarray, dt: float) -> JumpStep:
         """Test the step with increment ``d`` (D,) (m) over ``dt`` seconds."""
         ds = d.tolist()

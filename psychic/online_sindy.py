@@ -36,7 +36,10 @@ class StreamingSindy:
         self._rhs = np.zeros((d, p))
         self._yy = np.zeros(d)
         self._n = 0
-        self._res = [(np.zeros((d, p, p)), np.zeros((d, p)), np.zeros(d)) for _ in range(2)]
+        # dt²-weighted sums, [0] over the calm steps and [1] over the jump steps (per axis)
+        self._res_gram = np.zeros((2, d, p, p))
+        self._res_rhs = np.zeros((2, d, p))
+        self._res_yy = np.zeros((2, d))
         self.coef = np.zeros((d, p))
 
     def features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -58,12 +61,18 @@ class StreamingSindy:
         self._n += 1
         # The same sums weighted by dt², split by the jump flags (0: calm steps, 1: jumps):
         # the residual power sum(e²) = sum(dt² (y - θ·w)²) of the current fit, in O(p²).
-        for k, sel in enumerate((~jump, jump)):
-            w2 = np.where(sel, dt * dt, 0.0)
-            gram, rhs, yy = self._res[k]
-            gram += w2[:, None, None] * outer
-            rhs += (w2 * y)[:, None] * theta
-            yy += w2 * y * y
+        w = dt * dt
+        if not jump.any():  # the jump sums would gain exact zeros: left as they are
+            wy = w * y
+            self._res_gram[0] += w * outer
+            self._res_rhs[0] += wy[:, None] * theta
+            self._res_yy[0] += wy * y
+            return
+        w2 = np.where(np.stack([~jump, jump]), w, 0.0)  # (2, D)
+        wy = w2 * y
+        self._res_gram += w2[:, :, None, None] * outer
+        self._res_rhs += wy[:, :, None] * theta
+        self._res_yy += wy * y
 
     def refit(self) -> None:
         """Re-select the coefficients by SSR on the sums (no-op with fewer steps than terms)."""
@@ -84,8 +93,7 @@ class StreamingSindy:
     def residual_power(self) -> tuple[np.ndarray, np.ndarray]:
         """``sum(e²)`` (D,) (m²) of the current fit over the calm steps and over the jump steps."""
         w = self.coef
-        calm, jumps = (
-            np.maximum(yy - 2.0 * np.einsum("ap,ap->a", w, rhs) + np.einsum("ap,apq,aq->a", w, gram, w), 0.0)
-            for gram, rhs, yy in self._res
-        )
+        fit = np.einsum("ap,kap->ka", w, self._res_rhs)
+        quad = np.einsum("ap,kapq,aq->ka", w, self._res_gram, w)
+        calm, jumps = np.maximum(self._res_yy - 2.0 * fit + quad, 0.0)
         return calm, jumps

@@ -120,7 +120,7 @@ class SortedWindow:
         lo, hi = (n - 1) // 2, n // 2
         med = 0.5 * (srt[lo] + srt[hi])
         split = bisect.bisect_left(srt, med)
-        return med, _MAD * 0.5 * (_kth_deviation(srt, split, med, lo) + _kth_deviation(srt, split, med, hi))
+        return med, _MAD * 0.5 * _middle_deviations(srt, split, med, lo, hi > lo)
 
     def tail_count(self, v: float) -> int:
         """Window values at least as extreme as ``v`` on its side (``v`` itself included)."""
@@ -129,8 +129,9 @@ class SortedWindow:
         return min(left, right)
 
 
-def _kth_deviation(srt: list[float], split: int, med: float, k: int) -> float:
-    """The ``k``-th smallest (0-based) of ``|v - med|`` over the sorted ``srt``, where
+def _middle_deviations(srt: list[float], split: int, med: float, k: int, both: bool) -> float:
+    """The ``k``-th smallest (0-based) of ``|v - med|`` over the sorted ``srt`` plus the
+    ``k + 1``-th when ``both``, else plus itself (the sum of the two middle values), where
     ``srt[:split] < med <= srt[split:]``: left deviations ``med - v`` rise leftwards from
     ``split - 1``, right ones ``v - med`` rightwards from ``split`` (each exactly the value
     ``abs(v - med)`` has: IEEE subtraction is antisymmetric)."""
@@ -148,7 +149,13 @@ def _kth_deviation(srt: list[float], split: int, med: float, k: int) -> float:
     j = k + 1 - a
     left = med - srt[split - a] if a > 0 else -math.inf
     right = srt[split + j - 1] - med if j > 0 else -math.inf
-    return left if left > right else right
+    kth = left if left > right else right
+    if not both:
+        return kth + kth
+    # the next value of the merged runs: the smaller of the next one on either side
+    nxt_left = med - srt[split - 1 - a] if a < m else math.inf
+    nxt_right = srt[split + j] - med if j < n else math.inf
+    return kth + (nxt_left if nxt_left < nxt_right else nxt_right)
 
 
 class Settled(NamedTuple):

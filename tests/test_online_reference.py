@@ -221,3 +221,27 @@ def test_deferred_fields_hold_the_values_of_their_update(sim):
                 assert np.array_equal(u, v), name
         assert all(np.array_equal(u, v) for u, v in zip(km_summary(s.km_moments, 3), s.km, strict=True))
     assert late[0].km_moments is None and not any(np.any(v) for v in late[0].km)
+
+
+def test_residual_power_equals_the_sum_over_the_steps(sim):
+    """The dt²-weighted running sums (the calm-only steps take a shortcut that leaves the jump
+    sums alone) give the current fit's residual power: sum over steps of dt² (y - θ·w)², split
+    by the jump flags, as summed directly over the kept steps."""
+    traj = sim("change-of-mind", 5, duration=20.0).trajectory
+    oi = OnlineInference(DT, traj.goals, "det", refit_every=1)
+    rows, ys, dts, jumps = [], [], [], []
+    for i, (t, x) in enumerate(zip(traj.t, traj.x, strict=True)):
+        theta = None if i == 0 else oi._theta
+        b = oi.update(t, x)
+        if theta is not None:
+            dt = t - traj.t[i - 1]
+            rows.append(theta)
+            ys.append((x - traj.x[i - 1]) / dt)
+            dts.append(dt)
+            jumps.append(b.jump)
+    theta, y, dt, jump = np.array(rows), np.array(ys), np.array(dts), np.array(jumps)
+    assert jump.any() and (~jump).any()
+    e2 = (dt[:, None] * (y - np.einsum("tap,ap->ta", theta, oi._sindy.coef))) ** 2
+    calm, jumped = oi._sindy.residual_power()
+    np.testing.assert_allclose(calm, np.where(~jump, e2, 0.0).sum(axis=0), rtol=1e-9)
+    np.testing.assert_allclose(jumped, np.where(jump, e2, 0.0).sum(axis=0), rtol=1e-9)
