@@ -3,11 +3,13 @@ do-mpc (when installed), all on the same problems.
 
 One closed loop (N = 20, D = 3, the default MPCConfig): a double-integrator robot driven by
 ``SharedControlMPC`` from a simulated 'change-of-mind' hand (20 Hz) and its online beliefs.
-Ours is the wall time of each ``step`` (rollout, trust, arbitration, reference, QP values, OSQP
-update and solve, gate), with OSQP's own run time inside it, beside the same loop with
-``fixed_hessian=False`` (the goal and tracking weights in ``P``: OSQP refactorises whenever alpha
-changes). The peers then solve the same sequence of problems
-(the same state, rollout target, weights, alpha and goal per step) in the same run:
+Ours is the wall time of each ``step`` call (input checks, rollout, trust, arbitration,
+reference, QP values, OSQP update and solve, gate, the Command), with OSQP's own run time inside
+it, beside the same loop with ``fixed_hessian=False`` (the goal and tracking weights in ``P``:
+OSQP refactorises whenever alpha changes). The beliefs are computed before the loop, their
+deferred fields (the online model snapshot) read: that is the inference's cost. The peers then
+solve the same sequence of problems (the same state, rollout target, weights, alpha and goal per
+step) in the same run:
 
 - **Opti + IPOPT**: the MPC written as a CasADi Opti problem (parameters set per step,
   warm-started from the previous solution), ``opti.solve()`` timed;
@@ -22,6 +24,7 @@ Each peer's plan is compared with ours (max |difference| of the planned position
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 from collections.abc import Sequence
@@ -39,6 +42,8 @@ def record_loop(n_steps: int, seed: int = 3, **config):
     traj = sim.trajectory
     oi = psychic.OnlineInference(0.05, goals=traj.goals, mode="det")
     beliefs = [oi.update(t, x) for t, x in zip(traj.t, traj.x, strict=True)]
+    for b in beliefs:  # the online model snapshot is built when first read: inference's cost, not ours
+        b.model  # noqa: B018
     model = psychic.SindyOperator().fit(traj, sim.truth.goal)
     cfg = MPCConfig(**config)
     mpc = SharedControlMPC(model, cfg)
@@ -54,8 +59,9 @@ def record_loop(n_steps: int, seed: int = 3, **config):
         x = np.concatenate([traj.x[0], np.zeros(3)])
         step, osqp_t, plans, probs, px = [], [], [], [], []
         for k in range(min(n_steps, len(traj.t))):
+            t0 = time.perf_counter()
             c = mpc.step(x, traj.x[k], beliefs[k], traj.t[k])
-            step.append(c.step_time)
+            step.append(time.perf_counter() - t0)  # the whole call, the gate and the Command included
             osqp_t.append(c.solve_time)
             plans.append(c.plan)
             probs.append(captured[-1])
@@ -236,7 +242,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     n = 40 if args.smoke else args.steps
     cfg, mpc, step, osqp_t, plans, probs, changed = record_loop(n)
     warm = min(10, len(step) // 4)  # the first steps build caches; leave them out of every figure
-    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{load}, python {platform.python_version()}")  # fmt: skip
     status = mpc.stats["status"]
     print(f"problem: N = {cfg.horizon}, D = {cfg.n_axes}, {len(step)} closed-loop steps, statuses {status}")
     ours, own = step[warm:], osqp_t[warm:]
@@ -245,6 +253,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"  OSQP's own run time inside  {_fmt(own)}")
     share = np.median(overhead) / np.median(own)
     print(f"  our overhead around OSQP    {_fmt(overhead)}   (median overhead / OSQP = {share:.2f})")
+    slow = ours > 2e-3
+    # OSQP's iterations are fixed per problem (fixed rho interval): a solve over 1 ms was preempted
+    print(f"  steps over 2 ms: {int(slow.sum())} of {len(ours)}, {int((own[slow] > 1e-3).sum())} of them "
+          "with over 1 ms inside OSQP's own run time")  # fmt: skip
     # the same loop with the goal and tracking weights in P (fixed_hessian=False): P's values
     # change with alpha, and every change is a new KKT factorisation inside OSQP's solve
     _, _, step_x, osqp_x, _, _, changed_x = record_loop(n, fixed_hessian=False)

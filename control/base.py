@@ -108,7 +108,7 @@ class Controller:
             note = f"{type(exc).__name__}: {exc}"
             prop = Proposal(None, None, None, None, "error", False, False, 0.0, math.inf,
                             no_assistance("no proposal"), note=note)  # fmt: skip
-        return self._gate.decide(prop, inp, time.perf_counter() - start)
+        return self._gate.decide(prop, inp, started=start)
 
     def reset(self) -> None:
         """Forget the previous plan, command, jump memory and counters."""

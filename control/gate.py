@@ -23,6 +23,7 @@ in :attr:`Gate.stats`.
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from typing import Any, NamedTuple
 
@@ -112,8 +113,15 @@ class Gate:
             return f"constraints violated by {prop.violation:.3g}"
         return ""
 
-    def decide(self, prop: Proposal, inp: StepInput, step_time: float) -> Command:
-        """The command for this step: ``prop`` if it passes, else the first fallback that applies."""
+    def decide(
+        self, prop: Proposal, inp: StepInput, step_time: float = 0.0, *, started: float | None = None
+    ) -> Command:
+        """The command for this step: ``prop`` if it passes, else the first fallback that applies.
+
+        ``step_time`` (s) is reported as the step's wall time; with ``started`` (a
+        ``time.perf_counter()`` reading at the start of the step) it is measured instead, up
+        to the command, so the gate's own work counts.
+        """
         cfg = self.config
         st = self._stats
         st["steps"] += 1
@@ -162,6 +170,8 @@ class Gate:
         if rollout is None:
             held = inp.hand if inp.hand_ok else p
             rollout = np.repeat(held[None, :], cfg.horizon + 1, axis=0)
+        if started is not None:
+            step_time = time.perf_counter() - started
         return Command(
             u=u, plan=plan, rollout=rollout, alpha=float(arb.alpha) if fallback is None else 0.0,
             goal=arb.goal if fallback is None else None, status=prop.status,
