@@ -17,6 +17,7 @@ substep (as eq 3 does).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -230,6 +231,8 @@ class HandProcess:
         # A hard cap so a reach that never arrives (huge noise, tiny theta) still ends.
         self.max_reach_s = 8.0 / max(float(params.theta.min()), 1e-3)
         self._sigma = np.sqrt(params.diffusion)
+        self._sigma_list = self._sigma.tolist()
+        self._theta = params.theta.tolist()
         self._initial_sequence = list(self.goal_sequence)
         self.reset()
 
@@ -268,8 +271,12 @@ class HandProcess:
 
     def observe(self, seen: Any = None) -> Intent:
         """Let the operator judge the last step from ``seen`` (default: the hand) and return the intent."""
+        return self._observe(None if seen is None else self._check_seen(seen))
+
+    def _observe(self, seen: np.ndarray | None) -> Intent:
+        """:meth:`observe` with ``seen`` already checked."""
         if self._pending is not None:
-            seen_ = self.x if seen is None else self._check_seen(seen)
+            seen_ = self.x if seen is None else seen
             elapsed, u = self._pending
             self._pending = None
             self._decide(seen_, elapsed, u)
@@ -285,7 +292,8 @@ class HandProcess:
         p = self.params
         g = self.goal
         self._reach_time += elapsed
-        dist = float(np.linalg.norm(seen - g))
+        ahead = seen - g
+        dist = math.sqrt(ahead.dot(ahead))  # np.linalg.norm's own formula for a vector
         if self._phase == "reach":
             if not self._switched:
                 total = float(np.linalg.norm(g - self._reach_start))
@@ -342,39 +350,46 @@ class HandProcess:
         """
         dt = as_positive("dt", dt)
         seen_ = None if seen is None else self._check_seen(seen)
-        intent = self.observe(seen_)
+        intent = self._observe(seen_)
         if noise is None:
             noise = self.draw_noise(dt)
         p = self.params
-        g = self.goal
         n_sub = self.substeps
         h = dt / n_sub
         target = 0.0 if intent.hesitating else 1.0
-        relax = 1.0 - np.exp(-h / p.onset_s) if p.onset_s > 0 else 1.0
-        xi = self.x.copy()
-        drift = np.zeros_like(xi)
+        relax = float(1.0 - np.exp(-h / p.onset_s)) if p.onset_s > 0 else 1.0
+        # Per axis in Python floats: numpy's operations and order without its per-call overhead.
+        g, theta, xi, root_h = self.goal.tolist(), self._theta, self.x.tolist(), math.sqrt(h)
+        noise_scale = [sd * root_h for sd in self._sigma_list]
+        seen_list = None if seen_ is None else seen_.tolist()
+        drift = [0.0] * len(xi)
         gain, lead = self._gain, self._lead
         for s in range(n_sub):
             lead += (target - lead) * relax
             gain += (lead - gain) * relax
-            mu = gain * p.theta * (g - (xi if seen_ is None else seen_))
-            drift += mu / n_sub
-            xi = (
-                xi
-                + mu * h
-                + self._sigma * np.sqrt(h) * noise.normal[s]
-                + noise.axis_jump[s]
-                + noise.sync_jump[s]
-            )
+            looked = xi if seen_list is None else seen_list
+            mu = [gain * th * (ga - la) for th, ga, la in zip(theta, g, looked, strict=True)]
+            drift = [dr + m / n_sub for dr, m in zip(drift, mu, strict=True)]
+            xi = [
+                x + m * h + sc * w + aj + sj
+                for x, m, sc, w, aj, sj in zip(
+                    xi, mu, noise_scale, noise.normal[s].tolist(), noise.axis_jump[s].tolist(),
+                    noise.sync_jump[s].tolist(), strict=True,
+                )
+            ]  # fmt: skip
+        xi, drift = np.array(xi), np.array(drift)
         self._gain, self._lead = gain, lead
         self.x = xi
         self._pending = (dt, noise.hesitation_u)
-        sync = bool(noise.sync_jumped.any())
+        one = n_sub == 1  # the reductions over a single substep, written out
+        sync = bool(noise.sync_jumped[0] if one else noise.sync_jumped.any())
+        jumped = (noise.axis_jumped[0] if one else noise.axis_jumped.any(axis=0)) | sync
+        jumps = noise.axis_jump + noise.sync_jump
         return HandStep(
             x=xi,
             goal_index=intent.goal_index,
-            jumped=noise.axis_jumped.any(axis=0) | sync,
-            jump_displacement=(noise.axis_jump + noise.sync_jump).sum(axis=0),
+            jumped=jumped,
+            jump_displacement=jumps[0] if one else jumps.sum(axis=0),
             drift=drift,
             synchronous=sync,
             hesitating=intent.hesitating,

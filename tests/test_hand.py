@@ -209,3 +209,43 @@ def test_operator_params_value():
 def test_bad_input(call, match):
     with pytest.raises(PsychicError, match=match):
         call()
+
+
+def _numpy_step(hand, dt, seen, noise):
+    """The step's Euler-Maruyama loop written on numpy vectors (the reference of the per-axis
+    float arithmetic), from the hand's state and intent before the step."""
+    p, n_sub = hand.params, hand.substeps
+    h = dt / n_sub
+    target = 0.0 if hand.intent.hesitating else 1.0
+    relax = 1.0 - np.exp(-h / p.onset_s) if p.onset_s > 0 else 1.0
+    xi, drift, gain, lead = hand.x.copy(), np.zeros(p.n_axes), hand._gain, hand._lead
+    for s in range(n_sub):
+        lead += (target - lead) * relax
+        gain += (lead - gain) * relax
+        mu = gain * p.theta * (hand.goal - (xi if seen is None else seen))
+        drift += mu / n_sub
+        xi = xi + mu * h + np.sqrt(p.diffusion) * np.sqrt(h) * noise.normal[s] + noise.axis_jump[s]
+        xi = xi + noise.sync_jump[s]
+    sync = bool(noise.sync_jumped.any())
+    return xi, drift, noise.axis_jumped.any(axis=0) | sync, (noise.axis_jump + noise.sync_jump).sum(axis=0)
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+@pytest.mark.parametrize("closed", [False, True])
+def test_step_equals_the_numpy_reference_bitwise(substeps, closed):
+    p = OperatorParams.make(3, sync_rate=0.5, hesitation_rate=1.0, onset_s=0.3)
+    gen = np.random.default_rng(9)
+    hand = HandProcess(p, default_goals(3), scenario="tour", rng=gen, substeps=substeps)
+    steps = 0.05 * (1.0 + 0.3 * gen.uniform(-1.0, 1.0, 400))
+    noise = draw_step_noise(p, steps, substeps=substeps, rng=gen)
+    robot, jumped = hand.x.copy(), 0
+    for dt, nz in zip(steps, noise, strict=True):
+        seen = robot if closed else None
+        hand.observe(seen)  # judge the last step first, as step() does
+        x, drift, jumps, disp = _numpy_step(hand, dt, seen, nz)
+        out = hand.step(dt, seen, noise=nz)
+        for a, b in ((out.x, x), (out.drift, drift), (out.jumped, jumps), (out.jump_displacement, disp)):
+            assert np.array_equal(a, b)
+        robot = robot + 0.4 * (out.x - robot)
+        jumped += int(out.jumped.any())
+    assert jumped >= 10  # jumps and synchronous jumps were exercised
