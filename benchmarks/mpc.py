@@ -51,7 +51,7 @@ def record_loop(n_steps: int, seed: int = 3, **config):
     real = mpc_module.qp_data
 
     def capture(*args):
-        captured.append(args[1:])
+        captured.append(args[1:8])  # the state, previous command, target, weights, alpha and goal
         return real(*args)
 
     mpc_module.qp_data = capture

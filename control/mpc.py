@@ -111,6 +111,12 @@ class SharedControlMPC(Controller):
         self._solver = OSQPSolver(self.qp, config)
         self._lo, self._hi = config.workspace_lo, config.workspace_hi
         self._weights = np.full((config.horizon, config.n_axes), config.track_weight)
+        # with a fixed Hessian P's values are those of alpha = 0 at every step: formed once, read-only
+        self._Px: np.ndarray | None = None
+        if config.fixed_hessian:
+            zeros, n, d = np.zeros(config.n_axes), config.horizon, config.n_axes
+            self._Px = qp_data(self.qp, zeros, zeros, zeros, np.zeros((n, d)), self._weights, 0.0, None).Px
+            self._Px.flags.writeable = False
         self._A_csr = self.qp.A.tocsr()
         self.trust = self._trust = RolloutTrust(config)
         self._radius = assist_radii(config)
@@ -170,8 +176,8 @@ class SharedControlMPC(Controller):
             alpha, goal_qp = 0.0, None
         elif goal_qp is not None:
             goal_qp = assist_points(target, goal_qp, self._radius, cfg.assist_snap)
-        weights = self._weights
-        data = qp_data(self.qp, inp.p, inp.v, self.previous_command, target, weights, alpha, goal_qp)
+        u_prev, weights = self.previous_command, self._weights
+        data = qp_data(self.qp, inp.p, inp.v, u_prev, target, weights, alpha, goal_qp, self._Px)
         if not self._solver.update(data):
             self.last_problem = LastProblem(data, None, "invalid_data")
             return Proposal(

@@ -226,6 +226,7 @@ def qp_data(
     weights: np.ndarray,
     alpha: float,
     goal: np.ndarray | None,
+    Px: np.ndarray | None = None,
 ) -> QPData:
     """Per-step QP values.
 
@@ -238,6 +239,10 @@ def qp_data(
     weights : (N, D) tracking weights (1/m²).
     alpha : arbitration level; goal : (D,) assisted goal (m), or (N, D) one per step, or None
         (alpha then counts as 0).
+    Px : optional
+        ``P``'s values for these ``weights`` and ``alpha`` from an earlier call, passed back as
+        they are (the MPC with a fixed Hessian holds them read-only: OSQP's adapter then knows
+        them unchanged without comparing).
     """
     d, n = qp.n_axes, qp.horizon
     nd = n * d
@@ -245,12 +250,14 @@ def qp_data(
         alpha, goal = 0.0, None
     aq = alpha * qp.goal_weight
     # fresh arrays: the values are kept (LastProblem, the reference solve) after the step
-    Px, q, l, u = qp.P.data.copy(), np.zeros(3 * nd), qp.l.copy(), qp.u.copy()  # noqa: E741
-    # P's position diagonal 2 (w + alpha Q) in the order of P.data; the acceleration block is fixed
-    if qp.px_p_leading:
-        Px[:nd] = 2.0 * (weights.reshape(-1) + aq)
-    else:
-        Px[qp.px_p_slots] = 2.0 * (weights.ravel()[qp.px_p_order] + aq)
+    q, l, u = np.zeros(3 * nd), qp.l.copy(), qp.u.copy()  # noqa: E741
+    if Px is None:
+        Px = qp.P.data.copy()
+        # P's position diagonal 2 (w + alpha Q) in the order of P.data; the acceleration block is fixed
+        if qp.px_p_leading:
+            Px[:nd] = 2.0 * (weights.reshape(-1) + aq)
+        else:
+            Px[qp.px_p_slots] = 2.0 * (weights.ravel()[qp.px_p_order] + aq)
     wt = weights * target
     c = float(wt.reshape(-1) @ target.reshape(-1))
     if goal is None:

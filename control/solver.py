@@ -60,6 +60,7 @@ class OSQPSolver:
             adaptive_rho_interval=25,
         )  # fmt: skip
         self._Px = qp.P.data.copy()
+        self._Px_kept: np.ndarray | None = None
         solved, inaccurate = osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
         # per status value: (name, solved, inaccurate), formed once instead of an enum per solve
         self._status = {
@@ -79,8 +80,11 @@ class OSQPSolver:
 
     def update(self, data: QPData) -> bool:
         """Load ``data``; False (nothing loaded) when it is not :meth:`valid`."""
-        # the loaded P is finite: no need to check it again
-        same_p = data.Px.shape == self._Px.shape and bool((data.Px == self._Px).all())
+        # the loaded P is finite: no need to check it again; a read-only array that was loaded
+        # (or found equal) before holds the same values still
+        same_p = data.Px is self._Px_kept or (
+            data.Px.shape == self._Px.shape and bool((data.Px == self._Px).all())
+        )
         finite = bool(np.isfinite(data.q).all() and (data.l <= data.u).all())
         if not (finite and (same_p or np.isfinite(data.Px).all())):
             return False
@@ -91,6 +95,7 @@ class OSQPSolver:
         else:
             self._solver.update(q=data.q, l=data.l, u=data.u, Px=data.Px)
             self._Px = data.Px.copy()
+        self._Px_kept = data.Px if not data.Px.flags.writeable else None
         return True
 
     def warm_start(self, z: np.ndarray | None, y: np.ndarray | None = None) -> None:
