@@ -86,7 +86,7 @@ def goal_probabilities(belief: Any) -> Any:
     has them (non-empty), else its ``goal_weights`` (eq 13's proximity weights, which rank the
     goals)."""
     probs = getattr(belief, "goal_probs", None)
-    if probs is None or np.size(probs) == 0:
+    if probs is None or (probs.size == 0 if type(probs) is np.ndarray else np.size(probs) == 0):
         return getattr(belief, "goal_weights", ())
     return probs
 
@@ -208,8 +208,9 @@ def arbitration(
     if goal_list is None:
         return _none("goal not finite", memory)
     lo, hi = config.workspace
-    if not all(a <= x <= b for x, a, b in zip(goal_list, lo, hi, strict=True)):
-        return _none("goal outside the workspace", memory)
+    for x, a, b in zip(goal_list, lo, hi, strict=True):
+        if not a <= x <= b:
+            return _none("goal outside the workspace", memory)
     goal = np.array(goal_list)
     settled = _scalar(getattr(belief, "settled", None), math.nan)
     confidence, ramp, reason = _confidence(belief, config, settled)
@@ -217,7 +218,7 @@ def arbitration(
         return _none(reason, memory, confidence)
 
     velocity = _finite(getattr(belief, "velocity", None), d)
-    speed = math.sqrt(sum(x * x for x in velocity)) if velocity is not None else 0.0
+    speed = math.sqrt(sum([x * x for x in velocity])) if velocity is not None else 0.0
     unsettled = 1.0 - min(max(settled, 0.0), 1.0) if math.isfinite(settled) else 1.0
     motion_factor = 1.0 - config.motion_depth * unsettled * min(speed / config.fast_speed, 1.0)
 
@@ -227,9 +228,9 @@ def arbitration(
         origin = _finite(hand, d) if hand is not None else None
     if origin is not None and velocity is not None and speed > 0:
         to_goal = [gi - hi for gi, hi in zip(goal_list, origin, strict=True)]
-        dist = math.sqrt(sum(x * x for x in to_goal))
+        dist = math.sqrt(sum([x * x for x in to_goal]))
         if dist > 0:
-            cos = sum(a * b for a, b in zip(velocity, to_goal, strict=True)) / (speed * dist)
+            cos = sum([a * b for a, b in zip(velocity, to_goal, strict=True)]) / (speed * dist)
             yield_factor = 1.0 - max(-cos, 0.0) * min(speed / config.yield_speed, 1.0)
 
     alpha = config.alpha_max * ramp * jump_factor * motion_factor * yield_factor

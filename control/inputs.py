@@ -55,6 +55,8 @@ def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
 def _time(name: str, value: Any) -> float:
     if value is None:
         return math.nan
+    if type(value) is float or type(value) is np.float64:  # the common cases, without the ABC check
+        return float(value)
     if isinstance(value, bool) or not isinstance(value, (Real, np.floating, np.integer)):
         raise ValidationError(f"{name}: expected a time in seconds (a number) or None, got {value!r}")
     return float(value)
