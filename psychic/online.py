@@ -28,6 +28,7 @@ model's :meth:`~psychic.NLLOperator.predict` for NLL.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -238,6 +239,9 @@ class OnlineInference:
             self._nll.update(t, x)
 
     def _strategy(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, int]:
+        if self.mode == "det":  # goal_label's det rule: the goal belief's label
+            idx = int(self._evidence.index)
+            return self.goals[idx], idx
         det = np.array([self._evidence.index])
         idx = int(goal_label(self.mode, x[None], g[None], self.goals, self.match_radius, det)[0])
         goal = g.copy() if self.mode == "disc" else self.goals[idx]
@@ -250,7 +254,7 @@ class OnlineInference:
             t = float(t)
         except (TypeError, ValueError):
             raise ValidationError(f"t: expected a time in seconds, got {t!r}") from None
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise ValidationError(f"t: expected a finite time, got {t}")
         x = check_sample("x", x, t, self._t)  # finite, real, in the domain, a step >= 1 us
         if self._x is None:
@@ -272,8 +276,9 @@ class OnlineInference:
             self._calm_e2 += np.where(~jump, e**2, 0.0)
             self._jump_e2 += np.where(jump, e**2, 0.0)
         s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
-        leap = float(np.linalg.norm(self._jump_sizes[jump])) if jump.any() else 0.0
-        self._evidence = ev = self._core.update(x, d, dt, bool(jump.any()))
+        jumped = bool(jump.any())
+        leap = float(np.linalg.norm(self._jump_sizes[jump])) if jumped else 0.0
+        self._evidence = ev = self._core.update(x, d, dt, jumped)
         self._g = goal_step(
             self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box
         )

@@ -25,7 +25,7 @@ class StreamingKM:
 
     def update(self, t: float, d: np.ndarray, dt: float) -> None:
         """Add the step ending at ``t`` (s) with increment ``d`` (D,) (m) over ``dt`` seconds."""
-        powers = np.stack([d, d**2, d**4, d**6])
+        powers = np.array([d, d * d, d**4, d**6])  # d * d is numpy's d**2
         self._steps.append((t, powers, dt))
         self._sum += powers
         self._time += dt
