@@ -336,9 +336,14 @@ class OnlineInference:
             theta, coef, x_now = self._theta, self._sindy.coef.copy(), x.copy()  # refits write coef in place
 
             def model() -> OperatorModel:
-                return SindyOperator.from_coefficients(
+                snapshot = SindyOperator.from_coefficients(
                     self._powers, coef, s2, lam, jv, axes=default_axes(dim), degree=self.degree
                 )
+                # Degree 1: the drift c0 + c1 x + c2 g is linear in x, so one exponential-integrator
+                # step is exact and the propagated transition takes one instead of 40 (the same
+                # moments to rounding).
+                snapshot.linear_drift = self.degree == 1
+                return snapshot
 
             def prediction() -> np.ndarray:  # zero-mean jumps: the held-drift density's MAP is its mean
                 return x_now + np.einsum("ap,ap->a", theta, coef) * h

@@ -245,3 +245,19 @@ def test_residual_power_equals_the_sum_over_the_steps(sim):
     calm, jumped = oi._sindy.residual_power()
     np.testing.assert_allclose(calm, np.where(~jump, e2, 0.0).sum(axis=0), rtol=1e-9)
     np.testing.assert_allclose(jumped, np.where(jump, e2, 0.0).sum(axis=0), rtol=1e-9)
+
+
+def test_degree1_snapshots_take_one_exact_propagation_step(sim):
+    """A degree-1 snapshot's drift is linear in x: its propagated transition is one exponential
+    step (linear_drift), the 40-substep integration's moments to rounding; degree 2 keeps 40."""
+    traj = sim("two-goal", 6, duration=15.0).trajectory
+    assert OnlineInference(DT, traj.goals, "det", degree=2).run(traj)[-1].model.linear_drift is False
+    k = traj.goals.shape[0]
+    starts, horizons = np.tile(traj.x[0], (k, 1)), np.linspace(0.5, 2.0, k)
+    for b in OnlineInference(DT, traj.goals, "det").run(traj)[100::100]:
+        assert b.model.linear_drift is True
+        fast = b.model.transition(starts, traj.goals, horizons, "propagated")
+        b.model.linear_drift = False
+        slow = b.model.transition(starts, traj.goals, horizons, "propagated")
+        for u, v in zip(fast, slow, strict=True):
+            np.testing.assert_allclose(u, v, rtol=1e-12, atol=1e-300)
