@@ -62,7 +62,8 @@ class EpisodeRecord:
     ``cmd_goal`` (NaN when none), ``status``, ``fallback`` ("" when none), ``solve_time``,
     ``step_time``, ``plan`` and ``rollout`` (n, N+1, 3). Task: ``object_p`` (n, 3) or None,
     ``grasped``, ``events`` [(step, text)]. ``stage_time`` (n, 4) wall seconds per step in
-    physics, inference, control and operator. ``models`` {step: belief model} every
+    physics, inference, control (the controller and the direct-teleoperation reference command
+    of ``u_operator``) and operator. ``models`` {step: belief model} every
     ``model_every_s`` (for reachability sets in the recording).
     """
 
@@ -234,8 +235,8 @@ def run_episode(
         state = np.concatenate([p, v])
         cmd = None if ctrl is None else ctrl.step(state, op.sample, belief, t, hand_t=op.sample_t)
         u = np.zeros(3) if cmd is None else cmd.u
-        c2 = time.perf_counter()
         ref = cmd if name == "direct" else shadow.step(state, op.sample, None, t, hand_t=op.sample_t)
+        c2 = time.perf_counter()  # control: the controller and the reference command beside it
         u_op = ref.u if ref is not None and ref.hand_valid else np.full(3, np.nan)
         rec.store(k, t, p, v, u, u_op, op, belief, cmd, physics, task)
         if belief is not None and t >= model_next - 1e-9:
