@@ -104,7 +104,7 @@ class StreamingJumpTest:
         recent = self._recent
         if len(recent) >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
             n = len(recent)
-            local = [sum_sequential([row[a] for row in recent]) / n for a in range(self.n_axes)]
+            local = [sum_sequential(column) / n for column in zip(*recent, strict=True)]
         else:
             local = [0.0] * self.n_axes
         e = [a - m * dt for a, m in zip(ds, local, strict=True)]

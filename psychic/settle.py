@@ -19,6 +19,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -251,11 +252,13 @@ def _snr_scalar(mean: list[float], var: list[float]) -> tuple[float, list[float]
     return speed / (spread + tiny), per_axis
 
 
-def sum_sequential(values: list[float]) -> float:
-    """``values[0] + values[1] + ...`` left to right: numpy's sum of fewer than eight values
-    (Python's ``sum`` of floats compensates the rounding, so it can differ in the last bit)."""
-    out = values[0]
-    for v in values[1:]:
+def sum_sequential(values: Sequence[float]) -> float:
+    """``values[0] + values[1] + ...`` left to right, as numpy sums fewer than eight values and
+    reduces the rows of a small array (Python 3.12's ``sum`` compensates the rounding, so it can
+    differ in the last bit)."""
+    items = iter(values)
+    out = next(items)
+    for v in items:
         out += v
     return out
 
