@@ -95,9 +95,7 @@ class Belief:
         """A belief with the fields in ``lazy`` computed by their callables on first access
         (then kept), the others given in ``values`` (trusted: no checks)."""
         obj = object.__new__(cls)
-        for name, value in values.items():
-            object.__setattr__(obj, name, value)
-        object.__setattr__(obj, "_lazy", dict(lazy))
+        obj.__dict__.update(values, _lazy=dict(lazy))  # frozen: no __setattr__
         return obj
 
     def __getattr__(self, name: str) -> Any:
