@@ -217,10 +217,10 @@ class Physics:
         """
         d = self.data
         qpos, qvel = d.qpos, d.qvel
-        finite = bool(np.isfinite(qpos).all() and np.isfinite(qvel).all())
-        runaway = finite and (np.abs(qvel).max() > _MAX_SPEED or np.abs(qpos).max() > _MAX_POSITION)
-        if not (messages or not finite or runaway):
+        # NaN fails both comparisons: one test per array covers finiteness and magnitude.
+        if not messages and np.abs(qvel).max() <= _MAX_SPEED and np.abs(qpos).max() <= _MAX_POSITION:
             return
+        finite = bool(np.isfinite(qpos).all() and np.isfinite(qvel).all())
         self.faulted = True
         where = f"between t = {t0:.3f} s and {self.time:.3f} s (control period {self.n_periods})"
         raised = [
