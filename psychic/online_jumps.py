@@ -31,7 +31,7 @@ import numpy as np
 from scipy.special import chdtri
 
 from .jumps import jump_budget
-from .settle import SortedWindow, sum_sequential
+from .settle import SortedWindow, sum_like_numpy, sum_sequential
 
 __all__ = ["JumpStep", "StreamingJumpTest"]
 
@@ -102,7 +102,9 @@ class StreamingJumpTest:
         ds = d.tolist()
         vel = [a / dt for a in ds]
         recent = self._recent
-        if len(recent) >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
+        if len(recent) >= 3 and self.n_axes == 1:  # numpy sums one column pairwise from 8 rows
+            local = np.mean(recent, axis=0).tolist()
+        elif len(recent) >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
             n = len(recent)
             local = [sum_sequential(column) / n for column in zip(*recent, strict=True)]
         else:
@@ -150,7 +152,7 @@ class StreamingJumpTest:
         sync = False
         if dim >= 2:
             sync = all(jump) or (
-                sum_sequential([v * v for v in z]) > self._chi and all(abs(v) >= self.sync_z for v in z)
+                sum_like_numpy([v * v for v in z]) > self._chi and all(abs(v) >= self.sync_z for v in z)
             )
             if sync:
                 jump = [True] * dim

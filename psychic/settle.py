@@ -245,22 +245,30 @@ class SettledScore:
 
 def _snr_scalar(mean: list[float], var: list[float]) -> tuple[float, list[float]]:
     """:func:`_snr` for one window, in Python floats (the same operations in the same order)."""
-    speed = math.sqrt(sum_sequential([m * m for m in mean]))
-    spread = math.sqrt(sum_sequential(var) / len(var))
+    speed = math.sqrt(sum_like_numpy([m * m for m in mean]))
+    spread = math.sqrt(sum_like_numpy(var) / len(var))
     tiny = 1e-12 + 1e-9 * max(spread, 0.0)
     per_axis = [abs(m) / (math.sqrt(v) + tiny) for m, v in zip(mean, var, strict=True)]
     return speed / (spread + tiny), per_axis
 
 
 def sum_sequential(values: Sequence[float]) -> float:
-    """``values[0] + values[1] + ...`` left to right, as numpy sums fewer than eight values and
-    reduces the rows of a small array (Python 3.12's ``sum`` compensates the rounding, so it can
-    differ in the last bit)."""
+    """``values[0] + values[1] + ...`` left to right, as numpy reduces the rows of a small 2-D
+    array along axis 0 (Python 3.12's ``sum`` compensates the rounding, so it can differ in the
+    last bit)."""
     items = iter(values)
     out = next(items)
     for v in items:
         out += v
     return out
+
+
+def sum_like_numpy(values: Sequence[float]) -> float:
+    """``np.sum`` of the 1-D array of ``values``: left to right below eight values (cheaply in
+    Python floats), numpy itself from eight on, where its pairwise summation starts."""
+    if len(values) < 8:
+        return sum_sequential(values)
+    return float(np.sum(np.asarray(values, dtype=float)))
 
 
 def _s_settled_scalar(r: float, null95: float, mad: float) -> float:

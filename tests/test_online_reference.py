@@ -96,7 +96,7 @@ class NumpyJumps:
 
     def __init__(self, d: int, **kw):
         self.kw, self.d = kw, d
-        self.chi = float(chdtri(d, kw["sync_alpha"]))
+        self.chi = float(chdtri(d, kw["sync_alpha"])) if d >= 2 else np.inf
         self.windows = [deque(maxlen=kw["window_steps"]) for _ in range(d)]
         self.recent: deque = deque(maxlen=kw["detrend_steps"])
         self.flagged = None
@@ -116,6 +116,8 @@ class NumpyJumps:
             tail = min(np.sum(srt <= u[a]), np.sum(srt >= u[a]))
             in_budget[a] = 2 * tail - 1 <= jump_budget(rate[a] * dt * len(w), kw["budget_z"])
         jump = in_budget & (np.abs(z) > kw["threshold"])
+        if self.d < 2:
+            return jump, False, z
         sync = bool(jump.all() or (np.sum(z**2) > self.chi and np.all(np.abs(z) >= kw["sync_z"])))
         return (np.ones(self.d, dtype=bool) if sync else jump), sync, z
 
@@ -140,13 +142,15 @@ class NumpyJumps:
         return e, jump, sync
 
 
-@pytest.fixture(scope="module")
-def record(sim):
-    """Change of mind with jumps, hesitations and an irregular clock."""
+@pytest.fixture(scope="module", params=[1, 3, 9])
+def record(sim, request):
+    """Change of mind with jumps, hesitations and an irregular clock, on 1, 3 or 9 axes (numpy
+    sums eight or more values pairwise: the float code must follow it there too)."""
     traj = sim("change-of-mind", 7, duration=40.0).trajectory
     rng = np.random.default_rng(7)
     t = traj.t + rng.uniform(-0.01, 0.01, traj.t.size) * (np.arange(traj.t.size) > 0)
-    return np.sort(t), traj.x
+    x = {1: traj.x[:, :1], 3: traj.x, 9: np.hstack([traj.x, 0.7 * traj.x[:, ::-1] + 0.01, traj.x**2])}
+    return np.sort(t), x[request.param]
 
 
 def test_settledness_equals_the_numpy_rule(record):
