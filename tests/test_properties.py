@@ -227,6 +227,7 @@ def check_km(km: KramersMoyal, traj: Trajectory, still: np.ndarray) -> None:
         assert km.global_.jump_rate[k] == 0.0 and km.global_.diffusion[k] == km.diffusion_floor
 
 
+@pytest.mark.slow
 @settings(max_examples=150, **SETTINGS)
 @given(trajectories())
 def test_kramers_moyal_learns_finite_values(case):
@@ -237,6 +238,7 @@ def test_kramers_moyal_learns_finite_values(case):
 
 
 # From 13 samples, the detector's minimum (the shortest record whose Q-ratio has two lags).
+@pytest.mark.slow
 @settings(max_examples=100, **SETTINGS)
 @given(
     trajectories(min_t=13),

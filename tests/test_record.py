@@ -155,5 +155,6 @@ def test_header_and_summary_are_strict_json(tmp_path):
     assert psychic.load_trajectory(path) == _trajectory()
     bad = psychic.Trajectory([0.0, 0.1], [[0.0], [0.1]], meta={"gain": float("nan")})
     with Recording(tmp_path / "bad.rrd", recording_id="bad") as rec:
-        with pytest.raises(ValidationError, match=r"header: cannot be written as strict JSON: header.meta.gain"):
+        refused = r"header: cannot be written as strict JSON: header.meta.gain"
+        with pytest.raises(ValidationError, match=refused):
             rec.trajectory(bad)

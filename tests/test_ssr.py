@@ -99,7 +99,8 @@ def test_streaming_sums_equal_batch():
 
 # --------------------------------------------------------------------------- psychic's use
 @pytest.mark.parametrize(
-    ("scenario", "seed", "duration"), [("tour", 0, 240.0), ("tour", 1, 60.0), ("two-goal", 2, 60.0)]
+    ("scenario", "seed", "duration"),
+    [pytest.param("tour", 0, 240.0, marks=pytest.mark.slow), ("tour", 1, 60.0), ("two-goal", 2, 60.0)],
 )
 def test_streaming_matches_pysindy_on_drift_fits(scenario, seed, duration):
     """Checkpoints 100, 300, 1000, all; psychic's call; both criteria and normalisations."""

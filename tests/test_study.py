@@ -33,6 +33,7 @@ def test_cohort_shape_and_individual_operators():
         make_cohort(10, single_fraction=1.5)
 
 
+@pytest.mark.slow
 def test_scores_match_a_direct_recomputation():
     """Each score is what the public estimators give when run by hand on the same record."""
     cohort, res = _small_study()
@@ -57,6 +58,7 @@ def test_scores_match_a_direct_recomputation():
     assert row["accuracy"] == pytest.approx(expected, abs=1e-15)
 
 
+@pytest.mark.slow
 def test_tables_agree_with_the_scores():
     _, res = _small_study()
     ok = res.scores
@@ -120,6 +122,7 @@ def test_calibration_table_agrees_with_a_direct_recomputation():
     assert "Calibration of the goal probabilities" in res.to_markdown()
 
 
+@pytest.mark.slow
 def test_parallel_run_gives_the_same_tables():
     cohort, res = _small_study()
     par = run_study(cohort, n_jobs=2)
