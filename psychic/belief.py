@@ -100,11 +100,16 @@ class Belief:
 
     def __getattr__(self, name: str) -> Any:
         # Reached only when normal lookup fails: a deferred field not yet computed.
-        lazy = self.__dict__.get("_lazy")
-        if not lazy or name not in lazy:
+        state = self.__dict__
+        factory = state.get("_lazy", {}).get(name)
+        if factory is None:
+            if name in state:  # computed by another thread in the meantime
+                return state[name]
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        value = lazy.pop(name)()
-        object.__setattr__(self, name, value)
+        # Kept until the value is stored, so a concurrent reader computes it too (the same
+        # value) instead of finding neither; the first stored value is the one every reader sees.
+        value = state.setdefault(name, factory())
+        state["_lazy"].pop(name, None)
         return value
 
     def __getstate__(self) -> dict[str, Any]:
