@@ -201,7 +201,7 @@ class Recording:
     def strips(self, entity: str, t: Any, steps: Any, strips: Any, *, color: Any = None) -> None:
         """One line strip per row: ``strips`` (n, m, 3) m, e.g. a plan over the horizon at each step."""
         s = np.asarray(strips, dtype=float)
-        cols = self._rr.LineStrips3D.columns(strips=list(s)).partition(np.ones(s.shape[0], dtype=int))
+        cols = self._rr.LineStrips3D.columns(strips=s).partition(np.ones(s.shape[0], dtype=int))
         self._send(entity, t, steps, cols)
         if color is not None:
             self._log_static(entity, self._rr.LineStrips3D.from_fields(colors=color))

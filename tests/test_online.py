@@ -214,6 +214,7 @@ def _container_sizes(oi) -> dict[str, int]:
 
 
 # --------------------------------------------------------------------------- jumps
+@pytest.mark.slow
 def test_online_jump_detection(sim):
     """10 two-goal 30 s records, fixed-size jumps of 5 step stds, abrupt drift (onset 0), no
     hesitation. Measured: online P 0.864, R 0.768, F1 0.813 (per record 0.73-0.91; 0.778 before
