@@ -50,34 +50,24 @@ def clip_command(
     k = 2.0 / dt**2
     lo_box, hi_box = config.workspace
     out = []
-    # per axis in Python floats: D is 3, and a dozen float operations beat as many ufunc calls;
-    # each intersection written out (a function call or a loop per bound costs more than the bound)
+    # per axis in Python floats: D is 3, and a dozen float operations beat as many ufunc calls
     for ui, pi, vi, wi, b_lo, b_hi in zip(
         u.tolist(), p.tolist(), v.tolist(), u_prev.tolist(), lo_box, hi_box, strict=True
     ):
         lo, hi = -a, a
-        lo2, hi2 = (-vmax - vi) / dt, (vmax - vi) / dt  # the speed after the step
-        if hi2 < lo:
-            hi = lo
-        elif lo2 > hi:
-            lo = hi
-        else:
-            lo, hi = (lo2 if lo2 > lo else lo), (hi2 if hi2 < hi else hi)
-        reach = pi + vi * dt  # the workspace after the step
-        lo2, hi2 = (b_lo - reach) * k, (b_hi - reach) * k
-        if hi2 < lo:
-            hi = lo
-        elif lo2 > hi:
-            lo = hi
-        else:
-            lo, hi = (lo2 if lo2 > lo else lo), (hi2 if hi2 < hi else hi)
-        lo2, hi2 = wi - j, wi + j  # the jerk
-        if hi2 < lo:
-            hi = lo
-        elif lo2 > hi:
-            lo = hi
-        else:
-            lo, hi = (lo2 if lo2 > lo else lo), (hi2 if hi2 < hi else hi)
+        reach = pi + vi * dt  # where the step starts to carry the robot
+        bounds = (
+            ((-vmax - vi) / dt, (vmax - vi) / dt),  # the speed after the step
+            ((b_lo - reach) * k, (b_hi - reach) * k),  # the workspace after the step
+            (wi - j, wi + j),  # the jerk
+        )
+        for lo2, hi2 in bounds:  # intersect, in this order; an empty one collapses to an edge
+            if hi2 < lo:
+                hi = lo
+            elif lo2 > hi:
+                lo = hi
+            else:
+                lo, hi = (lo2 if lo2 > lo else lo), (hi2 if hi2 < hi else hi)
         out.append(min(max(ui, lo), hi))
     return np.array(out)
 
