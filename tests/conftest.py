@@ -25,3 +25,21 @@ def sim():
         return _sim(scenario, seed, tuple(sorted(params.items())))
 
     return make
+
+
+@functools.cache
+def _change_of_mind_stream(duration: float) -> tuple:
+    from psychic import OnlineInference, SindyOperator, simulate_operator
+
+    sim = simulate_operator("change-of-mind", rng=3, duration=duration)
+    traj = sim.trajectory
+    online = OnlineInference(0.05, goals=traj.goals, mode="det")
+    beliefs = [online.update(t, x) for t, x in zip(traj.t, traj.x, strict=True)]
+    return sim, beliefs, SindyOperator().fit(traj, sim.truth.goal)
+
+
+@pytest.fixture(scope="session")
+def change_of_mind_stream():
+    """``change_of_mind_stream(duration)``: a change-of-mind hand (seed 3, 20 Hz), its online
+    goal-det beliefs and an offline SINDy fit on the true goal, cached per duration."""
+    return _change_of_mind_stream

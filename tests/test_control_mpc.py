@@ -37,14 +37,9 @@ def closed_loop(controller, traj, beliefs, on_step=None):
 
 
 @pytest.fixture(scope="module")
-def stream():
+def stream(change_of_mind_stream):
     """A 12 s change-of-mind hand track (240 samples), its online beliefs and an offline SINDy fit."""
-    sim = psychic.simulate_operator("change-of-mind", rng=3, duration=12.0)
-    traj = sim.trajectory
-    oi = psychic.OnlineInference(DT, goals=traj.goals, mode="det")
-    beliefs = [oi.update(t, x) for t, x in zip(traj.t, traj.x, strict=True)]
-    model = psychic.SindyOperator().fit(traj, sim.truth.goal)
-    return sim, beliefs, model
+    return change_of_mind_stream(12.0)
 
 
 def test_osqp_equals_ipopt_at_every_step_of_a_closed_loop(stream):

@@ -18,8 +18,6 @@ import pytest
 from psychic.control import NO_JUMP, MPCConfig, SharedControlMPC, arbitration, clip_command, objective
 from psychic.control.qp import violation
 
-import psychic
-
 DT = 0.05
 # a slow robot in a box that cuts off the lowest goal: speed and workspace bounds bind
 CFG = MPCConfig(max_speed=0.2, workspace=((-0.4, -0.4, 0.07), (0.4, 0.4, 0.4)), deadline_s=1.0)
@@ -147,13 +145,10 @@ class SlowSolve:
 
 
 @pytest.fixture(scope="module")
-def stream():
+def stream(change_of_mind_stream):
     """A 12 s change-of-mind hand track, its online beliefs and an offline SINDy fit."""
-    sim = psychic.simulate_operator("change-of-mind", rng=3, duration=12.0)
-    traj = sim.trajectory
-    oi = psychic.OnlineInference(DT, goals=traj.goals, mode="det")
-    beliefs = [oi.update(t, x) for t, x in zip(traj.t, traj.x, strict=True)]
-    return traj, beliefs, psychic.SindyOperator().fit(traj, sim.truth.goal)
+    sim, beliefs, model = change_of_mind_stream(12.0)
+    return sim.trajectory, beliefs, model
 
 
 @pytest.mark.slow

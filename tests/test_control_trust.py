@@ -119,12 +119,9 @@ def test_the_arbitrated_reference_is_the_sum_of_the_terms_it_stands_for():
 
 
 @pytest.fixture(scope="module")
-def stream():
-    sim = psychic.simulate_operator("change-of-mind", rng=3, duration=6.0)
-    traj = sim.trajectory
-    oi = psychic.OnlineInference(DT, goals=traj.goals, mode="det")
-    beliefs = [oi.update(t, x) for t, x in zip(traj.t, traj.x, strict=True)]
-    return traj, beliefs, psychic.SindyOperator().fit(traj, sim.truth.goal)
+def stream(change_of_mind_stream):
+    sim, beliefs, model = change_of_mind_stream(6.0)
+    return sim.trajectory, beliefs, model
 
 
 def _drive(mpc, traj, beliefs):
