@@ -53,12 +53,18 @@ class RolloutTrust:
         """Forget the stored rollouts and the errors (back to the prior)."""
         # row k holds mse_k (row 0 unused): a k-step error updates row k without an index shift
         self._mse = np.full((self.n + 1, self.d), self.prior)
-        self.mse = self._mse[1:]  # (N, D), a view
         # the last N rollouts in a ring: their sample times (NaN: empty, never scored) and means
         self._times = np.full(self.n, np.nan)
         self._means = np.zeros((self.n, self.n + 1, self.d))
         self._next = 0
         self._last_t = -math.inf
+
+    @property
+    def mse(self) -> np.ndarray:
+        """The scored mean squared errors ``mse_k`` (N, D) (m²), k = 1..N (a read-only view)."""
+        view = self._mse[1:]
+        view.flags.writeable = False
+        return view
 
     def observe(self, t: float, hand: np.ndarray) -> None:
         """Score the stored rollouts against the hand sample ``hand`` (D,) taken at ``t`` (s).
@@ -92,7 +98,7 @@ class RolloutTrust:
 
     def trust(self, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
         """tau (N, D) in [0, 1] for the rollout ``mean``, ``var`` (N+1, D) (module docstring)."""
-        tau = self.scale / (self.scale + np.maximum(var[1:], self.mse))
+        tau = self.scale / (self.scale + np.maximum(var[1:], self._mse[1:]))
         m = mean[1:]
         # the row indices of the out-of-box entries, ascending (C order): the first is the step
         rows = ((m < self.lo) | (m > self.hi)).nonzero()[0]

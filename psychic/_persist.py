@@ -207,6 +207,16 @@ def _refuse_constant(token: str) -> Any:
     raise ValueError(f"the non-standard JSON token {token!r} (NaN and Infinity are not JSON)")
 
 
+def loads_nan_as_null(text: str, source: str) -> Any:
+    """``json.loads`` reading NaN and Infinity tokens as None, the null that strict JSON writes for
+    a figure that does not apply (for files written before they were strict, e.g. recordings'
+    summaries); a :class:`ValidationError` names ``source`` when the text is not JSON."""
+    try:
+        return json.loads(text, parse_constant=lambda _token: None)
+    except (ValueError, RecursionError) as exc:
+        raise ValidationError(f"{source}: not valid JSON ({exc})") from None
+
+
 def loads_strict(text: str, source: str) -> Any:
     """``json.loads`` refusing NaN and Infinity tokens; a :class:`ValidationError` names ``source``."""
     try:

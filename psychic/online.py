@@ -334,15 +334,16 @@ class OnlineInference:
         eager: dict[str, Any] = {}
         if self.model == "sindy":
             theta, coef, x_now = self._theta, self._sindy.coef.copy(), x.copy()  # refits write coef in place
+            powers, degree = self._powers, self.degree  # this update's, whatever the stream does later
 
             def model() -> OperatorModel:
                 snapshot = SindyOperator.from_coefficients(
-                    self._powers, coef, s2, lam, jv, axes=default_axes(dim), degree=self.degree
+                    powers, coef, s2, lam, jv, axes=default_axes(dim), degree=degree
                 )
                 # Degree 1: the drift c0 + c1 x + c2 g is linear in x, so one exponential-integrator
                 # step is exact and the propagated transition takes one instead of 40 (the same
                 # moments to rounding).
-                snapshot.linear_drift = self.degree == 1
+                snapshot.linear_drift = degree == 1
                 return snapshot
 
             def prediction() -> np.ndarray:  # zero-mean jumps: the held-drift density's MAP is its mean

@@ -50,7 +50,7 @@ def km_summary(moments: np.ndarray | None, n_axes: int) -> KMSummary:
     all zeros for None (no step yet). Elementwise, so rows stacked from many beliefs give each
     belief's own values."""
     if moments is None:
-        return KMSummary(*(np.zeros(n_axes),) * 7)
-    m1, m2, m4, m6 = (moments[..., i, :] for i in range(4))
+        return KMSummary(*(np.zeros(n_axes) for _ in range(7)))
+    m1, m2, m4, m6 = (moments[..., i, :].copy() for i in range(4))  # the caller's to keep or change
     jv, lam, s2 = jump_parameters(m2, m4, m6)
     return KMSummary(m1=m1, m2=m2, m4=m4, m6=m6, jump_var=jv, jump_rate=lam, diffusion=s2)

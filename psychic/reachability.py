@@ -211,12 +211,14 @@ def reachability(
 def _transitions(model: Any, x_s: np.ndarray, goals: np.ndarray, h: np.ndarray, form: str) -> list[Any]:
     """One transition (K rows) per horizon.
 
-    An :class:`OperatorModel` takes every horizon in one call, the K goals repeated per horizon
-    with one ``tau`` per row: its transitions are row by row, so each horizon's rows are those of
-    its own call, while the propagated form's integration loop runs once instead of H times.
-    Other models are asked one horizon at a time.
+    An :class:`OperatorModel` with the base class's ``transition`` takes every horizon in one
+    call, the K goals repeated per horizon with one ``tau`` per row: its transitions are row by
+    row, so each horizon's rows are those of its own call, while the propagated form's
+    integration loop runs once instead of H times. Other models (and subclasses with their own
+    ``transition``, which may take a scalar ``tau`` only) are asked one horizon at a time.
     """
-    if not isinstance(model, OperatorModel) or h.size == 1:
+    batched = isinstance(model, OperatorModel) and type(model).transition is OperatorModel.transition
+    if not batched or h.size == 1:
         return [model.transition(x_s, goals, float(tau), form) for tau in h]
     k = goals.shape[0]
     rows = np.broadcast_to(x_s, (h.size * k, x_s.shape[0]))

@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._persist import dumps_strict, loads_strict, plain_json
+from ._persist import dumps_strict, loads_nan_as_null, plain_json
 from .exceptions import RecordingError, ValidationError
 
 __all__ = [
@@ -371,7 +371,7 @@ def read_trajectory_fields(
             f"path: {str(path)!r} holds no trajectory at entity {entity!r}; entities are "
             f"{sorted(set(contents.temporal) | set(contents.static))}"
         )
-    header = loads_strict(str(unwrap(contents.static[entity]["header"])), f"{entity}: header")
+    header = loads_nan_as_null(str(unwrap(contents.static[entity]["header"])), f"{path}: {entity} header")
     if header.get("schema") != _HEADER_SCHEMA:
         raise RecordingError(
             f"path: trajectory header schema {header.get('schema')!r}, expected {_HEADER_SCHEMA!r}"
@@ -390,4 +390,4 @@ def read_summary(path: str | os.PathLike[str], *, entity: str = SUMMARY_ENTITY) 
     row = contents.static.get(entity, {})
     if "json" not in row:
         raise RecordingError(f"path: {str(path)!r} holds no summary at entity {entity!r}")
-    return loads_strict(str(unwrap(row["json"])), f"{entity}: summary")
+    return loads_nan_as_null(str(unwrap(row["json"])), f"{path}: {entity} summary")

@@ -158,3 +158,15 @@ def test_header_and_summary_are_strict_json(tmp_path):
         refused = r"header: cannot be written as strict JSON: header.meta.gain"
         with pytest.raises(ValidationError, match=refused):
             rec.trajectory(bad)
+
+
+def test_a_recording_with_nan_in_its_summary_reads_it_as_none(tmp_path):
+    """Recordings written before summaries were strict JSON hold NaN tokens: they read as None (the
+    null written now); text that is not JSON is refused naming the file and entity."""
+    path = tmp_path / "old.rrd"
+    with Recording(path, recording_id="old") as rec:
+        rec.values("episode/summary", json='{"yield_time": NaN, "times": [1.5, Infinity]}')
+        rec.values("episode/broken", json="{not json")
+    assert read_summary(path) == {"yield_time": None, "times": [1.5, None]}
+    with pytest.raises(ValidationError, match=r"old.rrd: episode/broken summary: not valid JSON"):
+        read_summary(path, entity="episode/broken")
