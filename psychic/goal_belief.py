@@ -48,7 +48,15 @@ from scipy.special import log_ndtr
 
 from .settle import SortedWindow
 
-__all__ = ["BeliefTrack", "GoalBelief", "GoalEvidence", "belief_track", "log_evidence"]
+__all__ = [
+    "BELIEF_DEFAULTS",
+    "BeliefDefaults",
+    "BeliefTrack",
+    "GoalBelief",
+    "GoalEvidence",
+    "belief_track",
+    "log_evidence",
+]
 
 _TAIL, _TAIL_FACTOR = 0.1, 4.0  # the share of hands faster than a linear drift, and how much
 _CHI2_1_MEDIAN = 0.454936423119572  # median of chi-square with 1 dof: sigma^2 from a median
@@ -91,6 +99,20 @@ def log_evidence(x: np.ndarray, v: np.ndarray, s: float, goals: np.ndarray, thet
     return np.logaddexp(math.log1p(-_TAIL) + both[:k], math.log(_TAIL) + both[k:])
 
 
+class BeliefDefaults(NamedTuple):
+    """The belief's parameters as chosen on validation cohorts and GunPoint's train split (module
+    docstring); :class:`GoalBelief`, :class:`psychic.GoalTracker` and
+    :class:`psychic.OnlineInference` take their defaults from :data:`BELIEF_DEFAULTS`."""
+
+    theta: float = 4.0
+    hazard: float = 1.0
+    evidence_s: float = 0.25
+    speed_floor: float = 0.05
+
+
+BELIEF_DEFAULTS = BeliefDefaults()
+
+
 class GoalEvidence(NamedTuple):
     """One reading of :class:`GoalBelief`: ``probs`` (K,) the calibrated goal probabilities,
     ``index`` the label (-1 without known goals), ``velocity`` (D,) the window mean velocity
@@ -130,10 +152,10 @@ class GoalBelief:
         goals: np.ndarray | None,
         n_axes: int,
         *,
-        theta: float = 4.0,
-        hazard: float = 1.0,
-        evidence_s: float = 0.25,
-        speed_floor: float = 0.05,
+        theta: float = BELIEF_DEFAULTS.theta,
+        hazard: float = BELIEF_DEFAULTS.hazard,
+        evidence_s: float = BELIEF_DEFAULTS.evidence_s,
+        speed_floor: float = BELIEF_DEFAULTS.speed_floor,
         history: int = 200,
     ) -> None:
         self.goals = np.zeros((0, n_axes)) if goals is None else goals

@@ -42,7 +42,7 @@ import numpy as np
 from ._base import Estimator
 from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
-from .goal_belief import BeliefTrack, belief_track
+from .goal_belief import BELIEF_DEFAULTS, BeliefTrack, belief_track
 from .goal_discovery import discover_goals
 from .settle import settledness
 from .trajectory import Trajectory, check_trajectory, nearest_goal_index
@@ -223,10 +223,10 @@ class GoalTracker(Estimator):
         proximity: float = 0.1,
         match_radius: float = 0.05,
         min_dwell_s: float = 0.4,
-        theta: float = 4.0,
-        hazard: float = 1.0,
-        evidence_s: float = 0.25,
-        speed_floor: float = 0.05,
+        theta: float = BELIEF_DEFAULTS.theta,
+        hazard: float = BELIEF_DEFAULTS.hazard,
+        evidence_s: float = BELIEF_DEFAULTS.evidence_s,
+        speed_floor: float = BELIEF_DEFAULTS.speed_floor,
         workspace: Any = None,
         jumps: Any = None,
         jump_std: Any = None,

@@ -38,7 +38,7 @@ from ._ssr import polynomial_powers, ssr_normal
 from ._validation import as_array, as_choice, as_fraction, as_int, as_positive, check_sample
 from .belief import Belief
 from .exceptions import ValidationError
-from .goal_belief import GoalBelief
+from .goal_belief import BELIEF_DEFAULTS, GoalBelief
 from .goals import (
     DEFAULT_XI,
     GOAL_MODES,
@@ -123,10 +123,10 @@ class OnlineInference:
         window_s: float = 0.5,
         proximity: float = 0.1,
         match_radius: float = 0.05,
-        theta: float = 4.0,
-        hazard: float = 1.0,
-        evidence_s: float = 0.25,
-        speed_floor: float = 0.05,
+        theta: float = BELIEF_DEFAULTS.theta,
+        hazard: float = BELIEF_DEFAULTS.hazard,
+        evidence_s: float = BELIEF_DEFAULTS.evidence_s,
+        speed_floor: float = BELIEF_DEFAULTS.speed_floor,
         workspace: Any = None,
         jump_window_steps: int = 200,
         threshold: float = 3.25,
