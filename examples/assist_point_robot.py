@@ -37,6 +37,7 @@ from psychic.control import DirectTeleop, HindsightAssistance, MPCConfig, Policy
 from scipy import stats
 
 import psychic
+from psychic.operator_params import draw_cohort_operator
 
 CONTROLLERS = ("direct", "blend", "hindsight", "mpc")
 DT = 0.05
@@ -47,16 +48,7 @@ GIVE_UP_S = 3.0  # s simulated after the operator's scenario is over
 
 def draw_params(rng: np.random.Generator) -> psychic.OperatorParams:
     """An operator drawn about the cohort's medians (lognormal rates and sizes, uniform timing)."""
-    return psychic.OperatorParams.make(
-        3,
-        theta=float(2.0 * np.exp(0.25 * rng.normal())),
-        diffusion=float(0.02 * np.exp(0.25 * rng.normal())) ** 2,
-        jump_rate=float(0.3 * np.exp(0.35 * rng.normal())),
-        jump_var=float(0.03 * np.exp(0.25 * rng.normal())) ** 2,
-        hesitation_rate=float(rng.uniform(0.1, 0.3)),
-        onset_s=float(rng.uniform(0.15, 0.3)),
-        dwell_s=float(rng.uniform(0.8, 1.5)),
-    )
+    return psychic.OperatorParams.make(3, **draw_cohort_operator(rng))
 
 
 def make_controller(name: str, config: MPCConfig, goals: np.ndarray, model):

@@ -19,7 +19,7 @@ import numpy as np
 from ._validation import as_array, as_axis_param, as_choice, as_fraction, as_int, as_positive
 from .exceptions import ValidationError
 
-__all__ = ["JUMP_DISTS", "OperatorParams"]
+__all__ = ["JUMP_DISTS", "OperatorParams", "draw_cohort_operator"]
 
 JUMP_DISTS = ("normal", "fixed")
 _PER_AXIS = ("theta", "diffusion", "jump_rate", "jump_var")
@@ -136,3 +136,19 @@ class OperatorParams:
         return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
 
     __hash__ = None  # type: ignore[assignment]  # holds arrays
+
+
+def draw_cohort_operator(gen: np.random.Generator) -> dict[str, float]:
+    """One operator's scalar parameters as :func:`psychic.make_cohort` draws them: drift rate
+    theta lognormal about 2 /s, diffusion sigma about 0.02 m/sqrt(s), per-axis jump rate about
+    0.3 /s and size about 3 cm, hesitation rate, reach onset and dwell uniform; for
+    :meth:`OperatorParams.make` or :func:`psychic.simulate_operator`."""
+    return {
+        "theta": float(2.0 * np.exp(0.25 * gen.normal())),
+        "diffusion": float(0.02 * np.exp(0.25 * gen.normal())) ** 2,
+        "jump_rate": float(0.3 * np.exp(0.35 * gen.normal())),
+        "jump_var": float(0.03 * np.exp(0.25 * gen.normal())) ** 2,
+        "hesitation_rate": float(gen.uniform(0.1, 0.3)),
+        "onset_s": float(gen.uniform(0.15, 0.3)),
+        "dwell_s": float(gen.uniform(0.8, 1.5)),
+    }

@@ -39,6 +39,7 @@ import numpy as np
 
 from ._validation import as_int, check_rng
 from .exceptions import ValidationError
+from .operator_params import draw_cohort_operator
 from .parallel import map_records
 from .study_record import MODELS, STRATEGIES, StudyConfig, evaluate_record
 from .study_result import StudyResult
@@ -69,18 +70,7 @@ def make_cohort(
     if not 0.0 <= float(single_fraction) <= 1.0:
         raise ValidationError(f"single_fraction: expected a fraction in [0, 1], got {single_fraction!r}")
     gen = check_rng(rng)
-    ops = [
-        {
-            "theta": float(2.0 * np.exp(0.25 * gen.normal())),
-            "diffusion": float(0.02 * np.exp(0.25 * gen.normal())) ** 2,
-            "jump_rate": float(0.3 * np.exp(0.35 * gen.normal())),
-            "jump_var": float(0.03 * np.exp(0.25 * gen.normal())) ** 2,
-            "hesitation_rate": float(gen.uniform(0.1, 0.3)),
-            "onset_s": float(gen.uniform(0.15, 0.3)),
-            "dwell_s": float(gen.uniform(0.8, 1.5)),
-        }
-        for _ in range(k)
-    ]
+    ops = [draw_cohort_operator(gen) for _ in range(k)]
     n_single = round(n * float(single_fraction))
     tasks = list(np.array(["single-goal"] * n_single + ["two-goal"] * (n - n_single))[gen.permutation(n)])
     seeds = gen.integers(0, 2**63 - 1, size=n)

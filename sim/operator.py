@@ -39,6 +39,7 @@ import numpy as np
 from psychic import HandProcess, OperatorParams, draw_step_noise
 from psychic._validation import RNGLike, as_choice, as_fraction, as_positive, check_rng
 from psychic.exceptions import ValidationError
+from psychic.operator_params import draw_cohort_operator
 
 from .scenes import Scene
 
@@ -53,16 +54,7 @@ _NOISE_BLOCK = 256
 def draw_operator_params(rng: RNGLike = None, *, n_axes: int = 3) -> OperatorParams:
     """One operator's parameters, drawn as :func:`psychic.make_cohort` draws its operators."""
     gen = check_rng(rng)
-    return OperatorParams.make(
-        n_axes,
-        theta=float(2.0 * np.exp(0.25 * gen.normal())),
-        diffusion=float(0.02 * np.exp(0.25 * gen.normal())) ** 2,
-        jump_rate=float(0.3 * np.exp(0.35 * gen.normal())),
-        jump_var=float(0.03 * np.exp(0.25 * gen.normal())) ** 2,
-        hesitation_rate=float(gen.uniform(0.1, 0.3)),
-        onset_s=float(gen.uniform(0.15, 0.3)),
-        dwell_s=float(gen.uniform(0.8, 1.5)),
-    )
+    return OperatorParams.make(n_axes, **draw_cohort_operator(gen))
 
 
 def noiseless_params(params: OperatorParams) -> OperatorParams:
