@@ -286,6 +286,9 @@ def _build_model(goals: np.ndarray, seq: tuple[int, ...], task: str, timestep: f
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # MuJoCo resets the state silently on a bad acceleration; we want to see it and raise.
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    # An object at rest on its pedestal sleeps (its four box contacts are not solved again until
+    # the gripper's weld or a touch wakes it); the actuated end-effector never sleeps.
+    spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
     box, sphere = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_SPHERE
     world = spec.worldbody
     world.add_light(name="sun", pos=[0.0, 0.0, 1.5], dir=[0.0, 0.0, -1.0])
