@@ -26,22 +26,36 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ._mixture import fit_jump_mixture, no_jump_fit
-from ._persist import dumps_strict, file_int, read_model, require, write_model
+from ._persist import write_model
 from ._validation import as_array, as_choice, as_int, check_fitted
-from .exceptions import InsufficientDataError, ModelFileError, ValidationError
+from .exceptions import InsufficientDataError, ValidationError
 from .jump_law import jump_parameters
 from .operator import OperatorModel, Terms
 from .polynomial import PolynomialTerms, fit_polynomial
+from .sindy_file import read_sindy
 from .trajectory import Trajectory, check_trajectory
 
 __all__ = ["SindyOperator"]
 
 _CONST_POWERS = np.zeros((1, 2), dtype=int)  # a constant term: x^0 g^0
+_SNAPSHOT_STRUCTURES: dict[tuple, tuple] = {}  # casadi_structure() of snapshots, per library
+
+
+class _Snapshot(NamedTuple):
+    """What :meth:`SindyOperator.from_coefficients` forms once: the term lists it built, all
+    their coefficients (read-only, the order of ``parameter_vector``) and the structure."""
+
+    drift: list
+    diffusion: list
+    jump_rate: list
+    jump_var: list
+    flat: np.ndarray
+    structure: tuple
 
 
 class SindyOperator(OperatorModel):
@@ -178,21 +192,32 @@ class SindyOperator(OperatorModel):
         ``diffusion``, ``jump_rate``, ``jump_var`` (D,) constants (m²/s, 1/s, m²).
         """
         obj = cls(degree=degree)
-        const = _CONST_POWERS
+        d, p = len(axes), powers.shape[0]
         names = [(ax, f"g_{ax}") for ax in axes]
-        trusted = PolynomialTerms.trusted
-        obj.drift_ = [trusted(powers, c, n) for c, n in zip(drift, names, strict=True)]
+        # Every coefficient in one read-only vector in the order of parameter_vector(), the terms
+        # its views: the snapshot is frozen, so its vector and structure are formed once.
+        flat = np.concatenate([
+            np.asarray(drift, float).reshape(-1), np.maximum(diffusion, cls.var_floor),
+            np.asarray(jump_rate, float).reshape(-1), np.asarray(jump_var, float).reshape(-1),
+        ])  # fmt: skip
+        flat.flags.writeable = False
+        trusted, const = PolynomialTerms.trusted, _CONST_POWERS
+        obj.drift_ = [trusted(powers, flat[k * p : (k + 1) * p], n) for k, n in enumerate(names)]
         obj.diffusion_terms_, obj.jump_rate_terms_, obj.jump_var_terms_ = (
-            [trusted(const, v, n) for v, n in zip(vals.reshape(-1, 1), names, strict=True)]
-            for vals in (
-                np.maximum(diffusion, cls.var_floor),
-                np.asarray(jump_rate, float),
-                np.asarray(jump_var, float),
-            )
+            [trusted(const, flat[(p + j) * d + k : (p + j) * d + k + 1], n) for k, n in enumerate(names)]
+            for j in range(3)
         )
         obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
         obj.axes_ = tuple(axes)
-        obj.n_features_in_ = len(axes)
+        obj.n_features_in_ = d
+        key = (powers.tobytes(), powers.shape, d)  # every snapshot of a stream shares its structure
+        structure = _SNAPSHOT_STRUCTURES.get(key)
+        if structure is None:
+            structure = obj._structure()
+            if len(_SNAPSHOT_STRUCTURES) < 64:
+                _SNAPSHOT_STRUCTURES[key] = structure
+        obj._snapshot = _Snapshot(obj.drift_, obj.diffusion_terms_, obj.jump_rate_terms_, obj.jump_var_terms_,
+                                  flat, structure)  # fmt: skip
         return obj
 
     @staticmethod
@@ -262,11 +287,31 @@ class SindyOperator(OperatorModel):
         )
         return [(n, terms) for n, terms in zip(names, lists, strict=True) if terms is not None]
 
+    def _frozen(self) -> _Snapshot | None:
+        """A snapshot's memo (:meth:`from_coefficients`) while it still holds the terms it was
+        built with (a refit replaces them)."""
+        m = self.__dict__.get("_snapshot")
+        if (
+            m is not None
+            and m.drift is self.drift_
+            and m.diffusion is self.diffusion_terms_
+            and (m.jump_rate is self.jump_rate_terms_ and m.jump_var is self.jump_var_terms_)
+        ):
+            return m
+        return None
+
     def parameter_vector(self) -> np.ndarray:
         """Every coefficient of every term's polynomial (zeros included), per term and axis."""
+        m = self._frozen()
+        if m is not None:
+            return m.flat.copy()
         return np.concatenate([t.coef for _, terms in self._term_lists() for t in terms])
 
     def casadi_structure(self) -> tuple:
+        m = self._frozen()
+        return self._structure() if m is None else m.structure
+
+    def _structure(self) -> tuple:
         return (
             "sindy",
             self.n_features_in_,
@@ -334,63 +379,4 @@ class SindyOperator(OperatorModel):
         """Read a model written by :meth:`save`, every field checked (types, finiteness, signs,
         integer powers within the library degree, one polynomial per axis); a bad file raises
         :class:`ModelFileError` naming the field."""
-        _, model = read_model(path, ("sindy",))
-        src = Path(path).name
-        params = require(model, "params", src)
-        if not isinstance(params, dict):
-            raise ModelFileError(f"{src}: field 'params' must be an object, got {params!r}")
-        try:
-            obj = cls(**params)
-        except TypeError as exc:
-            raise ModelFileError(f"{src}: unknown model parameters ({exc})") from None
-        degree = file_int(obj.degree, "params.degree", src, minimum=1)
-        moment_degree = file_int(obj.moment_degree, "params.moment_degree", src, minimum=0)
-        file_int(obj.min_samples, "params.min_samples", src, minimum=5)
-        try:
-            dumps_strict(params, "params")
-        except ValidationError as exc:
-            raise ModelFileError(f"{src}: {exc}") from None
-        ssr_ok = obj.ssr is None or isinstance(obj.ssr, dict)
-        if obj.jump_method not in ("mixture", "moments") or not ssr_ok:
-            raise ModelFileError(f"{src}: field 'params' has jump_method {obj.jump_method!r} (mixture or "
-                                 f"moments) and ssr {obj.ssr!r} (null or an object)")  # fmt: skip
-        library = model.get("library", {"type": "polynomial", "variables": ["x", "g"], "degree": degree})
-        if library != {"type": "polynomial", "variables": ["x", "g"], "degree": degree}:
-            raise ModelFileError(f"{src}: field 'library' {library!r} disagrees with degree {degree}")
-        axes = require(model, "axes", src)
-        if not (isinstance(axes, list) and axes and all(isinstance(a, str) and a for a in axes)
-                and len(set(axes)) == len(axes)):  # fmt: skip
-            raise ModelFileError(f"{src}: field 'axes' must list distinct axis names, got {axes!r}")
-        mixture = obj.jump_method == "mixture"
-
-        def load_terms(key: str, max_degree: int, present: bool, constant: bool = False) -> Any:
-            raw = require(model, key, src)
-            if not present:
-                if raw is not None:
-                    raise ModelFileError(f"{src}: field {key!r} must be null ({obj.jump_method!r} jumps)")
-                return None
-            if not isinstance(raw, list) or len(raw) != len(axes):
-                n = len(raw) if isinstance(raw, list) else repr(raw)
-                raise ModelFileError(f"{src}: field {key!r} must hold one polynomial per axis "
-                                     f"({len(axes)} for {axes}), got {n}")  # fmt: skip
-            terms = [PolynomialTerms.from_dict(r, f"{src} {key}[{k}]") for k, r in enumerate(raw)]
-            for k, t in enumerate(terms):
-                top = int(t.powers.sum(axis=1).max()) if t.powers.size else 0
-                if top > max_degree or (constant and np.any(t.coef < 0)):
-                    raise ModelFileError(
-                        f"{src}: field '{key}[{k}]' must be a polynomial of degree <= {max_degree}"
-                        + (" with non-negative coefficients" if constant else "")
-                        + f", got powers {t.powers.tolist()} and coef {t.coef.tolist()}"
-                    )
-            return terms
-
-        obj.drift_ = load_terms("drift", degree, True)
-        obj.diffusion_terms_, obj.jump_rate_terms_, obj.jump_var_terms_ = (
-            load_terms(k, 0, mixture, constant=True) for k in ("diffusion", "jump_rate", "jump_var")
-        )
-        obj.k2_terms_, obj.k4_terms_, obj.k6_terms_ = (
-            load_terms(k, moment_degree, not mixture) for k in ("k2", "k4", "k6")
-        )
-        obj.axes_ = tuple(axes)
-        obj.n_features_in_ = len(axes)
-        return obj
+        return read_sindy(cls, path)

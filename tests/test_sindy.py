@@ -206,3 +206,37 @@ def test_bad_input_and_not_fitted(fitted):
     flat = Trajectory(t, np.zeros((40, 1)))
     with pytest.raises(PsychicError, match="never change"):
         SindyOperator().fit(flat, np.zeros((40, 1)))
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_snapshot_vector_and_structure_equal_the_terms_and_follow_a_refit(degree):
+    """A snapshot (from_coefficients) forms its parameter vector and CasADi structure once: they
+    equal those read off its terms, its coefficients are read-only, and after a refit the model
+    reports the refitted terms' again."""
+    rng = np.random.default_rng(degree)
+    p = 3 if degree == 1 else 6
+    powers = np.array([[0, 0], [1, 0], [0, 1], [2, 0], [1, 1], [0, 2]])[:p]
+    drift, s2, lam, jv = rng.normal(size=(3, p)), np.abs(rng.normal(size=3)), rng.random(3), rng.random(3)
+    snaps = [
+        SindyOperator.from_coefficients(
+            powers, drift * (1 + i), s2, lam, jv, axes=("x", "y", "z"), degree=degree
+        )
+        for i in range(2)
+    ]
+    for i, m in enumerate(snaps):
+        terms = [t for _, lists in m._term_lists() for t in lists]
+        np.testing.assert_array_equal(m.parameter_vector(), np.concatenate([t.coef for t in terms]))
+        np.testing.assert_array_equal(m.parameter_vector()[: 3 * p], (drift * (1 + i)).ravel())
+        assert m.casadi_structure() == m._structure()
+        with pytest.raises(ValueError, match="read-only"):
+            m.drift_[0].coef[0] = 1.0
+    assert snaps[0].casadi_structure() is snaps[1].casadi_structure()  # one per library, shared
+    v = snaps[0].parameter_vector()
+    v[0] = 123.0  # a copy: the snapshot is untouched
+    assert snaps[0].parameter_vector()[0] == drift[0, 0]
+    s = simulate_operator("tour", rng=0, duration=30.0)
+    m = snaps[0].fit(s.trajectory, s.truth.goal)
+    np.testing.assert_array_equal(
+        m.parameter_vector(), np.concatenate([t.coef for _, lists in m._term_lists() for t in lists])
+    )
+    assert m.casadi_structure() == m._structure()
