@@ -30,7 +30,6 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-import psychic.control.mpc as mpc_module
 from psychic.control import MPCConfig, SharedControlMPC
 
 import psychic
@@ -47,28 +46,18 @@ def record_loop(n_steps: int, seed: int = 3, **config):
     model = psychic.SindyOperator().fit(traj, sim.truth.goal)
     cfg = MPCConfig(**config)
     mpc = SharedControlMPC(model, cfg)
-    captured = []
-    real = mpc_module.qp_data
-
-    def capture(*args):
-        captured.append(args[1:8])  # the state, previous command, target, weights, alpha and goal
-        return real(*args)
-
-    mpc_module.qp_data = capture
-    try:
-        x = np.concatenate([traj.x[0], np.zeros(3)])
-        step, osqp_t, plans, probs, px = [], [], [], [], []
-        for k in range(min(n_steps, len(traj.t))):
-            t0 = time.perf_counter()
-            c = mpc.step(x, traj.x[k], beliefs[k], traj.t[k])
-            step.append(time.perf_counter() - t0)  # the whole call, the gate and the Command included
-            osqp_t.append(c.solve_time)
-            plans.append(c.plan)
-            probs.append(captured[-1])
-            px.append(mpc.last_problem.data.Px)
-            x = np.concatenate([x[:3] + x[3:] * cfg.dt + 0.5 * cfg.dt**2 * c.u, x[3:] + c.u * cfg.dt])
-    finally:
-        mpc_module.qp_data = real
+    x = np.concatenate([traj.x[0], np.zeros(3)])
+    step, osqp_t, plans, probs, px = [], [], [], [], []
+    for k in range(min(n_steps, len(traj.t))):
+        t0 = time.perf_counter()
+        c = mpc.step(x, traj.x[k], beliefs[k], traj.t[k])
+        step.append(time.perf_counter() - t0)  # the whole call, the gate and the Command included
+        osqp_t.append(c.solve_time)
+        plans.append(c.plan)
+        # the state, previous command, reference, weights, alpha and goal that gave the QP
+        probs.append(tuple(mpc.last_problem.args))
+        px.append(mpc.last_problem.data.Px)
+        x = np.concatenate([x[:3] + x[3:] * cfg.dt + 0.5 * cfg.dt**2 * c.u, x[3:] + c.u * cfg.dt])
     changed = int(sum(not np.array_equal(a, b) for a, b in zip(px[1:], px[:-1], strict=True)))
     return cfg, mpc, np.array(step), np.array(osqp_t), plans, probs, changed
 

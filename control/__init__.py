@@ -24,7 +24,7 @@ from .config import MPCConfig
 from .export import export_operator, export_qp, qp_data_function
 from .gate import Gate, Proposal
 from .limits import clip_command, operator_command
-from .mpc import SharedControlMPC
+from .mpc import LastProblem, QPArgs, SharedControlMPC
 from .operator_dynamics import OperatorDynamics, operator_function
 from .qp import QPData, QPStructure, build_qp, objective, qp_data
 from .reference import ReferenceQP, ReferenceSolution
@@ -39,10 +39,12 @@ __all__ = [
     "Gate",
     "HindsightAssistance",
     "JumpMemory",
+    "LastProblem",
     "MPCConfig",
     "OperatorDynamics",
     "PolicyBlending",
     "Proposal",
+    "QPArgs",
     "QPData",
     "QPStructure",
     "ReferenceQP",

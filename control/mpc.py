@@ -61,17 +61,35 @@ from .qp import (
     violation,
 )
 from .solver import OSQPSolver
+from .step_functions import StepFunctions
 from .trust import RolloutTrust
 
-__all__ = ["LastProblem", "SharedControlMPC"]
+__all__ = ["LastProblem", "QPArgs", "SharedControlMPC"]
+
+
+class QPArgs(NamedTuple):
+    """The arguments of :func:`~psychic.control.qp.qp_data` that give a step's QP values:
+    ``qp_data(mpc.qp, *args, Px)`` (the state, the previous command, the reference tracked,
+    its weights, alpha and the assisted goal; with a fixed Hessian alpha is 0 and the goal
+    None, the reference carrying the assistance)."""
+
+    p0: np.ndarray
+    v0: np.ndarray
+    a_prev: np.ndarray
+    target: np.ndarray
+    weights: np.ndarray
+    alpha: float
+    goal: np.ndarray | None
 
 
 class LastProblem(NamedTuple):
-    """The previous step's QP values and OSQP's solution (None when no solve ran)."""
+    """The previous step's QP values, the arguments they come from, and OSQP's solution (None
+    when no solve ran)."""
 
     data: QPData
     z: np.ndarray | None
     status: str
+    args: QPArgs | None = None
 
 
 class SharedControlMPC(Controller):
@@ -119,6 +137,9 @@ class SharedControlMPC(Controller):
             self._Px.flags.writeable = False
         self._A_csr = self.qp.A.tocsr()
         self.trust = self._trust = RolloutTrust(config)
+        # with a fixed Hessian the step's vectors come from two compiled functions (the numpy
+        # functions of qp, trust and operator_dynamics are their reference)
+        self._fast = StepFunctions(self.dynamics, self.qp, config, self._Px) if config.fixed_hessian else None
         self._radius = assist_radii(config)
         super().__init__(config)
 
@@ -143,6 +164,8 @@ class SharedControlMPC(Controller):
             self.last_problem = None
             return Proposal(None, None, None, None, "invalid_state", False, False, 0.0, math.inf,
                             no_assistance("invalid robot state"))  # fmt: skip
+        fast = self._fast
+        data = None
         if inp.hand_ok:
             arb = arbitration(inp.belief, cfg, hand=inp.hand, robot=inp.p, memory=self._memory, t=inp.t)
             self._memory = arb.memory
@@ -152,17 +175,28 @@ class SharedControlMPC(Controller):
             if model is not None:
                 params = self.dynamics.parameters_for(model)
                 followed = params is not None
-            mean, var = self.dynamics.rollout(inp.hand, goal, params)
-            if not (sane(mean) and sane(var)):  # a diverging model: hold the hand instead
+            stamp = inp.hand_t if math.isfinite(inp.hand_t) else inp.t
+            self._trust.observe(stamp, inp.hand)
+            if fast is not None:  # the compiled path: rollout to QP values in one call
+                u_prev = self.previous_command
+                prep = fast.prepare(
+                    inp.hand, goal, self.dynamics.parameters if params is None else params, self._trust.mse,
+                    arb.alpha, arb.goal, inp.p, inp.v, u_prev,
+                )  # fmt: skip
+                mean, var, data = prep.mean, prep.var, (prep.data if prep.sane else None)
+                qp_args = QPArgs(inp.p, inp.v, u_prev, prep.reference, self._weights, 0.0, None)
+                diverged = not prep.sane
+            else:
+                mean, var = self.dynamics.rollout(inp.hand, goal, params)
+                diverged = not (sane(mean) and sane(var))
+            if diverged:  # a diverging model: hold the hand instead
                 mean = np.repeat(inp.hand[None, :], n + 1, axis=0)
                 var = np.zeros((n + 1, d))
                 followed = False
-            rollout = mean
-            stamp = inp.hand_t if math.isfinite(inp.hand_t) else inp.t
-            self._trust.observe(stamp, inp.hand)
-            trust = self._trust.trust(mean, var)
+            if data is None:
+                target = trusted_hand(mean, self._trust.trust(mean, var), inp.hand)
             self._trust.remember(stamp, mean)
-            target = trusted_hand(mean, trust, inp.hand)
+            rollout = mean
         else:
             # no operator input: hold the current position, no assistance
             arb = no_assistance(f"no operator input (hand {inp.hand_fault})")
@@ -170,29 +204,35 @@ class SharedControlMPC(Controller):
                 self._memory = arbitration(inp.belief, cfg, memory=self._memory, t=inp.t).memory
             rollout = np.repeat(inp.p[None, :], n + 1, axis=0)
             target = rollout[1:]
-        alpha, goal_qp = arb.alpha, arb.goal
-        if cfg.fixed_hessian:  # one reference, one fixed weight: P never changes
-            target = arbitrated_reference(target, alpha, goal_qp, cfg, self._radius)
-            alpha, goal_qp = 0.0, None
-        elif goal_qp is not None:
-            goal_qp = assist_points(target, goal_qp, self._radius, cfg.assist_snap)
-        u_prev, weights = self.previous_command, self._weights
-        data = qp_data(self.qp, inp.p, inp.v, u_prev, target, weights, alpha, goal_qp, self._Px)
+        if data is None:
+            alpha, goal_qp = arb.alpha, arb.goal
+            if cfg.fixed_hessian:  # one reference, one fixed weight: P never changes
+                target = arbitrated_reference(target, alpha, goal_qp, cfg, self._radius)
+                alpha, goal_qp = 0.0, None
+            elif goal_qp is not None:
+                goal_qp = assist_points(target, goal_qp, self._radius, cfg.assist_snap)
+            qp_args = QPArgs(inp.p, inp.v, self.previous_command, target, self._weights, alpha, goal_qp)
+            data = qp_data(self.qp, *qp_args, self._Px)
         if not self._solver.update(data):
-            self.last_problem = LastProblem(data, None, "invalid_data")
+            self.last_problem = LastProblem(data, None, "invalid_data", qp_args)
             return Proposal(
                 None, None, None, rollout, "invalid_data", False, False, 0.0, math.inf, arb, followed
             )
         self._solver.warm_start(self._shifted(self._z), self._y if self._z is not None else None)
         res = self._solver.solve()
-        self.last_problem = LastProblem(data, res.z, res.status)
+        self.last_problem = LastProblem(data, res.z, res.status, qp_args)
         z = res.z
-        if not sane(z):
+        if fast is not None:
+            z_ok, viol, plan, accels = fast.check(z, data, inp.p)
+        else:
+            z_ok = sane(z)
+            if z_ok:
+                viol = violation(self.qp, data, z, self._A_csr)
+                plan, _, accels = split_solution(self.qp, z, inp.p)
+        if not z_ok:
             self._z = self._y = None
             return Proposal(None, None, None, rollout, res.status, res.acceptable, res.inaccurate,
                             res.run_time, math.inf, arb, followed)  # fmt: skip
-        viol = violation(self.qp, data, z, self._A_csr)
-        plan, _, accels = split_solution(self.qp, z, inp.p)
         ok = res.acceptable and viol <= cfg.bound_tol
         self._z, self._y = (z, res.y) if ok else (None, None)
         return Proposal(accels[0].copy(), accels, plan, rollout, res.status, res.acceptable, res.inaccurate,

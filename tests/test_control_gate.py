@@ -231,32 +231,52 @@ def test_garbage_and_inaccurate_solutions(model, monkeypatch):
     assert c.fallback == "shifted" and c.reason.startswith("constraints violated")
 
 
-def test_l_above_u_is_caught_before_osqp_ignores_it(model, monkeypatch):
+def _corrupt_qp_values(mpc, monkeypatch, change):
+    """Make the MPC's QP values for a step ``change(data)``, on the path its config takes: the
+    compiled prepare (fixed Hessian) or the numpy ``qp_data``."""
     import psychic.control.mpc as mpc_module
 
-    mpc = SharedControlMPC(model, CFG)
-    real = mpc_module.qp_data
+    if mpc._fast is not None:
+        real = mpc._fast.prepare
+        monkeypatch.setattr(
+            mpc._fast, "prepare", lambda *a: (lambda r: r._replace(data=change(r.data)))(real(*a))
+        )
+    else:
+        real = mpc_module.qp_data
+        monkeypatch.setattr(mpc_module, "qp_data", lambda *a, **k: change(real(*a, **k)))
+
+
+class _Recording:
+    """Stands in for OSQP's compiled solver: its ``update_data_vec`` calls recorded, the rest passed on."""
+
+    def __init__(self, ext, calls):
+        self._ext, self._calls = ext, calls
+
+    def update_data_vec(self, **kw):
+        self._calls.append(kw)
+
+    def __getattr__(self, name):
+        return getattr(self._ext, name)
+
+
+def _crossed(data):
+    l = data.l.copy()  # noqa: E741
+    l[0] = data.u[0] + 1.0
+    return data._replace(l=l)
+
+
+@pytest.mark.parametrize("fixed_hessian", [True, False])
+@pytest.mark.parametrize("change", [_crossed, lambda data: data._replace(q=np.full_like(data.q, np.nan))])
+def test_l_above_u_and_nan_q_are_caught_before_osqp_ignores_them(model, monkeypatch, fixed_hessian, change):
+    mpc = SharedControlMPC(model, MPCConfig(deadline_s=0.5, fixed_hessian=fixed_hessian))
     calls = []
     monkeypatch.setattr(mpc.solver._solver, "update", lambda **kw: calls.append(kw))
-
-    def crossed(*args, **kwargs):
-        data = real(*args, **kwargs)
-        l = data.l.copy()  # noqa: E741
-        l[0] = data.u[0] + 1.0
-        return data._replace(l=l)
-
-    monkeypatch.setattr(mpc_module, "qp_data", crossed)
-    x = np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
-    c = mpc.step(x, np.array([0.2, 0.0, 0.2]), belief(model), 0.0)
+    if mpc.solver._ext is not None:  # the compiled solver's vector update, which the adapter calls
+        monkeypatch.setattr(mpc.solver, "_ext", _Recording(mpc.solver._ext, calls))
+    _corrupt_qp_values(mpc, monkeypatch, change)
+    c = mpc.step(np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0]), np.array([0.2, 0.0, 0.2]), belief(model), 0.0)
     assert c.status == "invalid_data" and c.fallback == "operator" and calls == []
-
-    def nan_q(*args, **kwargs):
-        data = real(*args, **kwargs)
-        return data._replace(q=np.full_like(data.q, np.nan))
-
-    monkeypatch.setattr(mpc_module, "qp_data", nan_q)
-    c = mpc.step(x, np.array([0.2, 0.0, 0.2]), belief(model), DT)
-    assert c.status == "invalid_data" and calls == []
+    assert np.all(np.isfinite(c.u)) and mpc.stats["fallback"] == {"operator": 1}
 
 
 # ------------------------------------------------------------------------ properties
