@@ -2,18 +2,18 @@
 
 :func:`ssr_normal_many` runs :func:`psychic._ssr.ssr_normal` on a batch of normal equations:
 libraries of up to six terms (degree <= 2 in ``(x, u)``) in Python floats, where LAPACK's call
-overhead would dominate (a scalar Cholesky; every delicate decision is left to the numpy
-routines of :mod:`psychic._ssr`), larger ones batched through LAPACK with inactive terms masked.
+overhead would dominate (:mod:`psychic._ssr_scalar`), larger ones batched through LAPACK with
+inactive terms masked.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from ._ssr import LSTSQ_COND, SUPPORT_TOL, ind_inflection, lstsq_solve, ridge_solve, ssr_normal
+from ._ssr_scalar import SMALL_P, ssr_small_fit
 
 __all__ = ["ssr_normal_many"]
 
@@ -92,14 +92,10 @@ def ssr_normal_many(
         raise ValueError("alpha cannot be negative")
     if max_iter <= 0:
         raise ValueError("max_iter must be positive")
-    if p <= _SMALL_P and normalize_columns:
-        yy_list = yy.tolist()
-        out = np.empty((m, p))
-        for i in range(m):
-            out[i] = _ssr_small(
-                gram[i], rhs[i], yy_list[i], alpha, max_iter, pysindy_history_alias, unbias, True
-            )
-        return out
+    if p <= SMALL_P and normalize_columns:
+        scalar = {"alpha": alpha, "max_iter": max_iter, "alias": pysindy_history_alias, "unbias": unbias}
+        rows = zip(gram.tolist(), rhs.tolist(), yy.tolist(), strict=True)
+        return np.array([ssr_small_fit(g, r, y, **scalar) for g, r, y in rows]).reshape(m, p)
     if normalize_columns:
         norms = np.sqrt(np.einsum("mii->mi", gram))
         gram = gram / (norms[:, :, None] * norms[:, None, :])
@@ -162,131 +158,3 @@ def ssr_normal_many(
     if normalize_columns:
         out = out / norms
     return out
-
-
-# --------------------------------------------------------------- small libraries, scalar
-_SMALL_P = 6  # up to here the scalar path is faster than LAPACK calls (degree <= 2 in (x, u))
-
-
-def _chol_solve(
-    a: list[list[float]], b: list[float], pivots: list[float] | None = None
-) -> list[float] | None:
-    """Solve ``a w = b`` by Cholesky in Python floats; None when ``a`` is not positive definite.
-
-    ``pivots``, if given, receives the squared pivots (the conditioning of the factorisation).
-    """
-    p = len(b)
-    low = [[0.0] * p for _ in range(p)]
-    for j in range(p):
-        s = a[j][j]
-        row_j = low[j]
-        for k in range(j):
-            s -= row_j[k] * row_j[k]
-        if not s > 0.0:
-            return None
-        if pivots is not None:
-            pivots.append(s)
-        d = math.sqrt(s)
-        row_j[j] = d
-        for i in range(j + 1, p):
-            row_i = low[i]
-            t = a[i][j]
-            for k in range(j):
-                t -= row_i[k] * row_j[k]
-            row_i[j] = t / d
-    y = [0.0] * p
-    for i in range(p):
-        t = b[i]
-        row_i = low[i]
-        for k in range(i):
-            t -= row_i[k] * y[k]
-        y[i] = t / row_i[i]
-    w = [0.0] * p
-    for i in range(p - 1, -1, -1):
-        t = y[i]
-        for k in range(i + 1, p):
-            t -= low[k][i] * w[k]
-        w[i] = t / low[i][i]
-    return w
-
-
-def _ssr_small(
-    gram: np.ndarray, rhs: np.ndarray, yy: float, alpha: float, max_iter: int, alias: bool, unbias: bool,
-    normalize: bool,
-) -> list[float]:  # fmt: skip
-    """:func:`ssr_normal` (``criteria="coefficient_value"``, no kappa, no factor) in Python floats.
-
-    The same steps as :func:`ssr_normal`; the small solves are a scalar Cholesky, and whenever a
-    decision there is delicate (a ridge matrix that is not numerically positive definite, or an
-    unbias block with a pivot ratio below 1e-8) the numpy routine of :func:`ssr_normal` decides.
-    """
-    p = rhs.shape[0]
-    if normalize:
-        raw, rr = gram.tolist(), rhs.tolist()
-        norms = [math.sqrt(raw[i][i]) for i in range(p)]
-        g = [[raw[i][j] / (norms[i] * norms[j]) for j in range(p)] for i in range(p)]
-        r = [rr[j] / norms[j] for j in range(p)]
-    else:
-        norms = [1.0] * p
-        g, r = gram.tolist(), rhs.tolist()
-
-    def ridge(active: list[int]) -> list[float]:
-        a = [[g[i][j] + (alpha if i == j else 0.0) for j in active] for i in active]
-        w = _chol_solve(a, [r[i] for i in active])
-        if w is None:  # scikit-learn's SVD fallback, exactly as ssr_normal
-            idx = np.asarray(active)
-            return ridge_solve(np.asarray(g)[np.ix_(idx, idx)], np.asarray(r)[idx], alpha).tolist()
-        return w
-
-    def err(coef: list[float]) -> float:
-        act = [i for i in range(p) if coef[i] != 0.0]
-        val = yy
-        for i in act:
-            gi = g[i]
-            val -= 2.0 * coef[i] * r[i]
-            for j in act:
-                val += coef[i] * gi[j] * coef[j]
-        return max(val, 0.0)
-
-    coef = ridge(list(range(p)))
-    inds = [True] * p
-    history, errors = [coef[:]], [err(coef)]
-    for _ in range(max_iter):
-        nonzero = [i for i in range(p) if coef[i] != 0.0]
-        if not nonzero:  # every coefficient is already zero: further eliminations change nothing
-            break
-        drop = min(nonzero, key=lambda i: abs(coef[i]))
-        coef[drop] = 0.0
-        inds[drop] = False
-        active = [i for i in range(p) if inds[i]]
-        if active:
-            for i, v in zip(active, ridge(active), strict=True):
-                coef[i] = v
-        history.append(coef[:])
-        errors.append(err(coef))
-        if len(active) <= 1:
-            break
-    if alias:
-        history[0] = coef[:]
-    rev = errors[::-1]
-    if any(e == 0 for e in rev):
-        k = min(range(len(rev)), key=lambda i: rev[i])
-    else:
-        k = max(range(len(rev) - 1), key=lambda i: rev[i] / rev[i + 1]) + 1
-    coef = history[len(errors) - 1 - k]
-    if unbias:
-        support = [i for i in range(p) if abs(coef[i]) > SUPPORT_TOL]
-        coef = [0.0] * p
-        if support:
-            a = [[g[i][j] for j in support] for i in support]
-            pivots: list[float] = []
-            w = _chol_solve(a, [r[i] for i in support], pivots)
-            # Pivots far above lstsq's cut: the Cholesky solution is the pseudo-inverse's.
-            if w is not None and min(pivots) > 1e-8 * max(a[i][i] for i in range(len(support))):
-                sol = w
-            else:
-                idx = np.asarray(support)
-                sol = lstsq_solve(np.asarray(g)[np.ix_(idx, idx)], np.asarray(r)[idx]).tolist()
-            for i, v in zip(support, sol, strict=True):
-                coef[i] = v
-    return [c / n for c, n in zip(coef, norms, strict=True)]

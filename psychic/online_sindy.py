@@ -2,7 +2,8 @@
 
 Per axis the normal equations of the library ``Θ(x_a, g_a)`` (goal as control input) against
 ``d_a / dt`` are accumulated (:class:`psychic._ssr.NormalEquations` for degree >= 3, which also
-keeps a QR factor) and pysindy's SSR is run on them (:func:`psychic._ssr_batch.ssr_normal_many`):
+keeps a QR factor) and pysindy's SSR is run on them (:func:`psychic._ssr_batch.ssr_normal_many`;
+for degree <= 2 with the default selection rule its scalar path, :mod:`psychic._ssr_scalar`, per axis):
 the coefficients equal a pysindy SSR fit on the same prefix (to rounding) without touching
 past samples. The same sums weighted by ``dt²`` and split by the jump flags give the residual
 power of the current fit on the calm and on the jump steps, from which the stream's diffusion
@@ -17,6 +18,7 @@ import numpy as np
 
 from ._ssr import NormalEquations, polynomial_features, ssr_normal
 from ._ssr_batch import ssr_normal_many
+from ._ssr_scalar import SMALL_P, ssr_small_fit
 
 __all__ = ["StreamingSindy"]
 
@@ -28,7 +30,8 @@ class StreamingSindy:
     def __init__(self, n_axes: int, powers: np.ndarray, degree: int, ssr: dict[str, Any]) -> None:
         d, p = n_axes, powers.shape[0]
         self.powers, self.degree, self.ssr = powers, degree, ssr
-        # Degree <= 2: the sums of all axes as one batch (ssr_normal_many). Degree >= 3 also
+        # Degree <= 2: the sums of all axes as one batch (ssr_normal_many, or its scalar path
+        # per axis, below). Degree >= 3 also
         # keeps each axis's QR factor (NormalEquations), whose unbias step stays as accurate as
         # pysindy's lstsq where the sums alone would lose cond(Θ_S)².
         self._ne = [NormalEquations(p, factor=True) for _ in range(d)] if degree >= 3 else None
@@ -41,6 +44,20 @@ class StreamingSindy:
         self._res_rhs = np.zeros((2, d, p))
         self._res_yy = np.zeros((2, d))
         self.coef = np.zeros((d, p))
+        # Small libraries with the default selection rule: the scalar SSR per axis straight from
+        # the sums as Python floats (what ssr_normal_many runs for them, without its array work).
+        opts = {"alpha": 1e-6, "normalize_columns": True, "criteria": "coefficient_value", "max_iter": 20}
+        opts.update(ssr)
+        scalar = (
+            1 < p <= SMALL_P and degree <= 2 and opts["normalize_columns"] and opts.get("kappa") is None
+            and opts["criteria"] == "coefficient_value" and opts["alpha"] >= 0 and opts["max_iter"] > 0
+        )  # fmt: skip
+        self._scalar = None
+        if scalar:
+            self._scalar = {
+                "alpha": opts["alpha"], "max_iter": opts["max_iter"],
+                "alias": opts.get("pysindy_history_alias", True), "unbias": opts.get("unbias", True),
+            }  # fmt: skip
 
     def features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Library rows (D, p) of (x_a, g_a), bit-identical to pysindy's products."""
@@ -76,8 +93,15 @@ class StreamingSindy:
 
     def refit(self) -> None:
         """Re-select the coefficients by SSR on the sums (no-op with fewer steps than terms)."""
-        if self._n <= self.powers.shape[0]:
+        p = self.powers.shape[0]
+        if self._n <= p:
             return  # fewer samples than library terms
+        if self._scalar is not None:
+            sums = zip(self._gram.tolist(), self._rhs.tolist(), self._yy.tolist(), strict=True)
+            for a, (gram, rhs, yy) in enumerate(sums):
+                if all(gram[i][i] > 0 for i in range(p)):  # an all-zero column waits, as below
+                    self.coef[a] = ssr_small_fit(gram, rhs, yy, **self._scalar)
+            return
         # An axis whose library still has an all-zero column (a goal coordinate of exactly 0 so
         # far) waits: column normalisation would divide by zero (pysindy returns NaN there).
         ok = np.all(np.einsum("app->ap", self._gram) > 0, axis=1)
