@@ -104,11 +104,15 @@ class Gate:
             return "invalid robot state"
         if not prop.acceptable:
             return f"status {prop.status}" + (f" ({prop.note})" if prop.note else "")
-        if prop.u is None or not sane(prop.u):
+        named = (("command", prop.u), ("plan", prop.plan), ("accelerations", prop.accels),
+                 ("rollout", prop.rollout))  # fmt: skip
+        if prop.u is None:
             return "command not finite or insane"
-        for name, arr in (("plan", prop.plan), ("accelerations", prop.accels), ("rollout", prop.rollout)):
-            if arr is not None and not sane(arr):
-                return f"{name} not finite or insane"
+        # one test of all of them (the common case passes), then the first that fails is named
+        if not sane(np.concatenate([np.ravel(a) for _, a in named if a is not None])):
+            for name, arr in named:
+                if arr is not None and not sane(arr):
+                    return f"{name} not finite or insane"
         if not math.isfinite(prop.violation) or prop.violation > self.config.bound_tol:
             return f"constraints violated by {prop.violation:.3g}"
         return ""

@@ -16,6 +16,8 @@ it can be reached within one step.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .config import MPCConfig
@@ -104,5 +106,14 @@ def integrate(p0: np.ndarray, v0: np.ndarray, accels: np.ndarray, dt: float) -> 
 def constant_accel(p0: np.ndarray, v0: np.ndarray, u: np.ndarray, n_steps: int, dt: float) -> np.ndarray:
     """Positions (K+1, D) under the acceleration ``u`` held for ``n_steps`` steps of ``dt``:
     ``p0 + t v0 + t² u / 2`` at ``t = k dt`` (what :func:`integrate` gives for constant input)."""
+    t, half_t2 = _time_columns(int(n_steps), float(dt))
+    return p0 + t * v0 + half_t2 * u
+
+
+@functools.lru_cache(maxsize=16)
+def _time_columns(n_steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``t = k dt`` and ``t²/2`` as read-only (K+1, 1) columns (formed once per horizon and dt)."""
     t = np.arange(n_steps + 1)[:, None] * dt
-    return p0 + t * v0 + (0.5 * t * t) * u
+    half_t2 = 0.5 * t * t
+    t.flags.writeable = half_t2.flags.writeable = False
+    return t, half_t2

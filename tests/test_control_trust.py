@@ -58,6 +58,45 @@ def test_trust_is_earned_by_predicting_and_lost_by_erring():
     assert wild.mse[0, 0] == pytest.approx(CFG.trust_prior_var)
 
 
+def reference_observe(times, means, mse, rate, prior, t, hand):
+    """The scoring rule written out with arrays: every stored rollout at k = rint((t - t0) / dt)
+    steps ahead when t lies within a quarter step of t0 + k dt, k in 1..N."""
+    steps = (t - np.asarray(times)) / DT
+    k = np.rint(steps)
+    slots = ((np.abs(steps - k) < 0.25) & (k >= 1) & (k <= N)).nonzero()[0]
+    if slots.size:
+        k = k[slots].astype(int)
+        err = hand - means[slots, k]
+        mse[k] = mse[k] + rate * (np.minimum(err * err, prior) - mse[k])
+
+
+def test_scoring_equals_the_array_rule_on_irregular_late_and_repeated_samples():
+    """Jittered stamps near the quarter-step edges, dropouts, repeats and older stamps."""
+    rng = np.random.default_rng(4)
+    trust = RolloutTrust(CFG)
+    mse = np.full((N + 1, D), CFG.trust_prior_var)
+    times, means, slot, last, t, scored = [math.nan] * N, np.zeros((N, N + 1, D)), 0, -math.inf, 0.0, 0
+    for _ in range(3000):
+        t += (
+            DT * rng.choice([1.0, 1.0, 2.0, 0.0, -1.0])
+            + rng.choice([0.0, 0.0, 1.0, -1.0]) * rng.uniform(0.2, 0.3) * DT
+        )
+        hand = rng.normal(0, 0.05, D)
+        before = mse.copy()
+        trust.observe(t, hand)
+        if math.isfinite(t) and t > last:
+            last = t
+            reference_observe(times, means, mse, trust.rate, CFG.trust_prior_var, t, hand)
+        scored += not np.array_equal(before, mse)
+        mean = rng.normal(0, 0.05, (N + 1, D))
+        if t > times[slot - 1] or math.isnan(times[slot - 1]):
+            times[slot], means[slot] = t, mean
+            slot = (slot + 1) % N
+        trust.remember(t, mean)
+        np.testing.assert_array_equal(trust.mse, mse[1:])
+    assert scored > 1000
+
+
 def test_a_rollout_is_not_tracked_beyond_where_it_leaves_the_workspace():
     trust = RolloutTrust(CFG.replace(track_var_scale=1e9))  # trust everything but the box
     x0 = np.array([0.4, 0.0, 0.2])
