@@ -14,6 +14,7 @@ share of alpha it removed. It is passed in and handed back, so the function itse
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -218,7 +219,7 @@ def arbitration(
         return _none(reason, memory, confidence)
 
     velocity = _finite(getattr(belief, "velocity", None), d)
-    speed = math.sqrt(sum([x * x for x in velocity])) if velocity is not None else 0.0
+    speed = math.hypot(*velocity) if velocity is not None else 0.0
     unsettled = 1.0 - min(max(settled, 0.0), 1.0) if math.isfinite(settled) else 1.0
     motion_factor = 1.0 - config.motion_depth * unsettled * min(speed / config.fast_speed, 1.0)
 
@@ -227,10 +228,10 @@ def arbitration(
     if origin is None:
         origin = _finite(hand, d) if hand is not None else None
     if origin is not None and velocity is not None and speed > 0:
-        to_goal = [gi - hi for gi, hi in zip(goal_list, origin, strict=True)]
-        dist = math.sqrt(sum([x * x for x in to_goal]))
+        to_goal = list(map(operator.sub, goal_list, origin))
+        dist = math.hypot(*to_goal)
         if dist > 0:
-            cos = sum([a * b for a, b in zip(velocity, to_goal, strict=True)]) / (speed * dist)
+            cos = sum(map(operator.mul, velocity, to_goal)) / (speed * dist)
             yield_factor = 1.0 - max(-cos, 0.0) * min(speed / config.yield_speed, 1.0)
 
     alpha = config.alpha_max * ramp * jump_factor * motion_factor * yield_factor

@@ -82,7 +82,8 @@ def read_inputs(
                     f"belief: expected a psychic.Belief (or None), got {type(belief).__name__} "
                     f"without .{attr}"
                 )
-        goal_shape = np.shape(belief.goal)
+        goal = belief.goal
+        goal_shape = goal.shape if type(goal) is np.ndarray else np.shape(goal)
         if goal_shape != (d,):
             raise ValidationError(f"belief: its goal has shape {goal_shape}, expected ({d},) for {d} axes")
         if hand_t is None:
@@ -91,16 +92,17 @@ def read_inputs(
                 stamp = float(b_t) if b_t is not None else math.nan
             except (TypeError, ValueError):
                 stamp = math.nan
-    state_ok = sane(state)
+    h = None if hand is None else _array("hand", hand, (d,))
+    # the common case, state and hand both sane, in one test
+    both = h is not None and sane(np.concatenate((state, h)))
+    state_ok = both or sane(state)
     p, v = (state[:d], state[d:]) if state_ok else (np.zeros(d), np.zeros(d))
 
-    h, fault = None, ""
-    if hand is None:
+    fault = ""
+    if h is None:
         fault = "absent"
-    else:
-        h = _array("hand", hand, (d,))
-        if not sane(h):
-            h, fault = None, "not finite or insane"
-        elif math.isfinite(now) and math.isfinite(stamp) and now - stamp > config.stale_after_s:
-            h, fault = None, f"stale ({now - stamp:.3g} s old)"
+    elif not (both or sane(h)):
+        h, fault = None, "not finite or insane"
+    elif math.isfinite(now) and math.isfinite(stamp) and now - stamp > config.stale_after_s:
+        h, fault = None, f"stale ({now - stamp:.3g} s old)"
     return StepInput(p, v, state_ok, h, h is not None, fault, belief, now, stamp)

@@ -94,7 +94,7 @@ def test_the_compiled_step_equals_the_numpy_step_along_a_closed_loop(change_of_m
     values, and ``last_problem.args`` gives the QP values back through ``qp_data``."""
     sim, beliefs, model = change_of_mind_stream(12.0)
     traj = sim.trajectory
-    cfg = MPCConfig()
+    cfg = MPCConfig(deadline_s=1.0)  # about accuracy, not the deadline (a loaded machine may miss 10 ms)
     fast, slow = SharedControlMPC(model, cfg), SharedControlMPC(model, cfg)
     slow._fast = None
     x = np.concatenate([traj.x[0], np.zeros(D)])
