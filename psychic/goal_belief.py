@@ -46,7 +46,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy.special import log_ndtr
 
-from .settle import SortedWindow
+from .settle import SortedWindow, sum_like_numpy
 
 __all__ = [
     "BELIEF_DEFAULTS",
@@ -56,6 +56,8 @@ __all__ = [
     "GoalEvidence",
     "belief_track",
     "log_evidence",
+    "log_evidence_floats",
+    "logaddexp",
 ]
 
 _TAIL, _TAIL_FACTOR = 0.1, 4.0  # the share of hands faster than a linear drift, and how much
@@ -63,6 +65,8 @@ _CHI2_1_MEDIAN = 0.454936423119572  # median of chi-square with 1 dof: sigma^2 f
 _MIN_EVIDENCE = 3  # second differences seen before motion counts as evidence
 _MIN_NOISE = 5  # ... and before their median is the noise (until then the floor alone)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+_LOG_NEAR, _LOG_FAST = math.log1p(-_TAIL), math.log(_TAIL)
+_LOG2 = 0.693147180559945309417232121458176568  # numpy's NPY_LOGE2
 
 
 def _log_ndtr_diff(hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
@@ -97,6 +101,76 @@ def log_evidence(x: np.ndarray, v: np.ndarray, s: float, goals: np.ndarray, thet
     k = c.shape[0]  # both speed ranges in one call: (near, fast) stacked
     both = _log_segment(np.tile(v_par, 2), np.tile(v_perp2, 2), np.concatenate([c, _TAIL_FACTOR * c]), s)
     return np.logaddexp(math.log1p(-_TAIL) + both[:k], math.log(_TAIL) + both[k:])
+
+
+def logaddexp(x: float, y: float) -> float:
+    """``np.logaddexp`` of two finite floats, bit for bit: numpy's formula, with the C library's
+    ``exp`` and ``log1p`` that numpy's calls too."""
+    if x == y:
+        return x + _LOG2
+    tmp = x - y
+    if tmp > 0:
+        return x + math.log1p(math.exp(-tmp))
+    return y + math.log1p(math.exp(tmp))
+
+
+def log_evidence_floats(
+    x: np.ndarray, v: np.ndarray, vv: float, s: float, goals: np.ndarray, theta: float
+) -> list[float]:
+    """:func:`log_evidence` (``vv = float(v @ v)``) as a list, bit for bit, at a fraction of the
+    cost: the elementwise steps in Python floats (each the same IEEE operation as numpy's), and
+    each reduction or transcendental function (einsum, matmul, ``log_ndtr``, ``expm1``, ``log``)
+    one numpy call over all goals and both speed ranges (their results do not depend on the
+    batch an element is in)."""
+    r = goals - x
+    dist = np.sqrt(np.einsum("kd,kd->k", r, r))
+    if dist.all():  # the hand on no goal (the where below leaves nothing out)
+        e = r / dist[:, None]
+    else:
+        e = np.divide(r, dist[:, None], out=np.zeros_like(r), where=dist[:, None] > 0)
+    v_par = (e @ v).tolist()
+    perp = []
+    for vp in v_par:
+        p2 = vv - vp * vp
+        perp.append(p2 if p2 > 0.0 else 0.0)  # as np.maximum(., 0.0): p2 is never -0.0 here
+    near = [theta * dv for dv in dist.tolist()]
+    k = len(near)
+    segments = [
+        *zip(v_par, perp, near, strict=True),
+        *zip(v_par, perp, [_TAIL_FACTOR * c for c in near], strict=True),
+    ]
+    point, cc, hi, args_a, args_b = [], [], [], [], []
+    floor = 1e-6 * s
+    for vp, _, c in segments:
+        at = c <= floor
+        c_used = 1.0 if at else c
+        h, lo = vp / s, (vp - c_used) / s
+        point.append(at)
+        cc.append(c_used)
+        hi.append(h)
+        if lo > 0:  # both in the upper tail: the survival functions (_log_ndtr_diff)
+            args_a.append(-lo)
+            args_b.append(-h)
+        else:
+            args_a.append(h)
+            args_b.append(lo)
+    m = len(segments)
+    ln = log_ndtr(np.array(args_a + args_b)).tolist()
+    gap = []
+    for a, b in zip(ln[:m], ln[m:], strict=True):
+        d = b - a
+        gap.append(d if d < -1e-300 else -1e-300)
+    em1 = np.expm1(np.array(gap)).tolist()
+    logs = np.log(np.array([-q for q in em1] + cc)).tolist()
+    log_s, s2 = math.log(s), s**2
+    vals = []
+    for j, (vp2, at, h) in enumerate(zip([seg[1] for seg in segments], point, hi, strict=True)):
+        if at:
+            val = -0.5 * (h * h) - _HALF_LOG_2PI - log_s
+        else:
+            val = ln[j] + logs[j] - logs[m + j]
+        vals.append(val - 0.5 * vp2 / s2)
+    return [logaddexp(_LOG_NEAR + a, _LOG_FAST + b) for a, b in zip(vals[:k], vals[k:], strict=True)]
 
 
 class BeliefDefaults(NamedTuple):
@@ -166,18 +240,22 @@ class GoalBelief:
     def reset(self) -> None:
         """Forget the stream."""
         k = self.goals.shape[0]
-        self._logp = np.full(k, -math.log(k)) if k else np.zeros(0)
-        self._steps: deque[tuple[float, float, np.ndarray]] = deque()  # (end time, dt, d)
-        self._sum = np.zeros(self.n_axes)
+        # Per-goal and per-axis state in Python floats: with a few goals and axes, numpy's
+        # per-call overhead is most of the cost, and each elementwise operation is the same
+        # IEEE one (reductions and transcendental functions stay numpy calls).
+        self._logp = [-math.log(k)] * k if k else []
+        self._steps: deque[tuple[float, float, list[float]]] = deque()  # (end time, dt, d)
+        self._sum = [0.0] * self.n_axes
         self._time = 0.0
         self._noise = [SortedWindow(self.history) for _ in range(self.n_axes)]
-        self._prev: tuple[np.ndarray, float] | None = None  # the last non-jump step
+        self._prev: tuple[list[float], float] | None = None  # the last non-jump step
         self._t = 0.0
         self.index = -1
 
-    def _reading(self, velocity: np.ndarray) -> GoalEvidence:
-        reach = max(math.sqrt(float(velocity @ velocity)), self.speed_floor) / self.theta
-        return GoalEvidence(np.exp(self._logp), self.index, velocity, reach)
+    def _reading(self, velocity: np.ndarray, vv: float | None = None) -> GoalEvidence:
+        vv = float(velocity @ velocity) if vv is None else vv
+        reach = max(math.sqrt(vv), self.speed_floor) / self.theta
+        return GoalEvidence(np.exp(np.array(self._logp)), self.index, velocity, reach)
 
     def start(self, x: np.ndarray) -> GoalEvidence:
         """The first sample: the prior, labelled with the goal nearest the hand."""
@@ -189,43 +267,52 @@ class GoalBelief:
         """The hand's diffusion sigma^2 (m^2/s), averaged over axes (0 until it is known)."""
         if len(self._noise[0]) < _MIN_NOISE:
             return 0.0
-        return float(np.mean([w.median() for w in self._noise])) / _CHI2_1_MEDIAN
+        # np.mean of the medians: their numpy sum over the count
+        return sum_like_numpy([w.median() for w in self._noise]) / len(self._noise) / _CHI2_1_MEDIAN
 
     def update(self, x: np.ndarray, d: np.ndarray, dt: float, jump: bool) -> GoalEvidence:
         """The hand at ``x`` (D,) (m) after the step ``d`` (D,) of ``dt`` seconds; ``jump``: the
         jump detector flagged the step on some axis."""
         self._t += dt
         if not jump:
+            ds = d.tolist()
             if self._prev is not None:  # var(d_i - d_{i-1}) = sigma^2 (dt_i + dt_{i-1})
-                q = (d - self._prev[0]) ** 2 / (dt + self._prev[1])
-                for a, w in enumerate(self._noise):
-                    w.push(float(q[a]))
-            self._prev = (d, dt)
-            self._steps.append((self._t, dt, d))
-            self._sum += d
+                last, last_dt = self._prev
+                span = dt + last_dt
+                for w, a, b in zip(self._noise, ds, last, strict=True):
+                    w.push((a - b) * (a - b) / span)
+            self._prev = (ds, dt)
+            self._steps.append((self._t, dt, ds))
+            self._sum = [a + b for a, b in zip(self._sum, ds, strict=True)]
             self._time += dt
         # The window holds the steps that end within the last evidence_s seconds (the latest
         # non-jump step at least), whether or not the newest step was a jump.
         while len(self._steps) > 1 and self._steps[0][0] <= self._t - self.evidence_s + 1e-9:
             _, old_dt, old = self._steps.popleft()
-            self._sum -= old
+            self._sum = [a - b for a, b in zip(self._sum, old, strict=True)]
             self._time -= old_dt
-        velocity = self._sum / self._time if self._time > 0 else np.zeros(self.n_axes)
+        time = self._time
+        velocity = np.array([a / time for a in self._sum]) if time > 0 else np.zeros(self.n_axes)
+        vv = float(velocity @ velocity)
         k = self.goals.shape[0]
         if not k:
-            return self._reading(velocity)
+            return self._reading(velocity, vv)
         h = -math.expm1(-self.hazard * dt)  # a switch within the step
-        logp = np.logaddexp(-self.hazard * dt + self._logp, math.log(h / k))  # log(1 - h) = -hazard dt
-        if self._time > 0 and len(self._noise[0]) >= _MIN_EVIDENCE:
-            s = math.sqrt(self.noise_variance() / self._time + self.speed_floor**2)
+        stay, switch = -self.hazard * dt, math.log(h / k)  # log(1 - h) = -hazard dt
+        logp = [logaddexp(stay + lp, switch) for lp in self._logp]
+        if time > 0 and len(self._noise[0]) >= _MIN_EVIDENCE:
+            s = math.sqrt(self.noise_variance() / time + self.speed_floor**2)
             weight = min(dt / self.evidence_s, 1.0)
-            logp = logp + weight * log_evidence(x, velocity, s, self.goals, self.theta)
-        top = float(np.max(logp))  # normalise (scipy's logsumexp costs more than the rest here)
-        self._logp = logp - (top + math.log(float(np.sum(np.exp(logp - top)))))
-        best = int(np.argmax(self._logp))
-        if best != self.index and self._logp[best] > math.log(0.5):
+            ev = log_evidence_floats(x, velocity, vv, s, self.goals, self.theta)
+            logp = [lp + weight * e for lp, e in zip(logp, ev, strict=True)]
+        top = max(logp)  # normalise (scipy's logsumexp costs more than the rest here)
+        total = sum_like_numpy(np.exp(np.array([lp - top for lp in logp])).tolist())
+        norm = top + math.log(total)
+        self._logp = logp = [lp - norm for lp in logp]
+        best = max(range(k), key=logp.__getitem__)  # the first largest, as np.argmax
+        if best != self.index and logp[best] > math.log(0.5):
             self.index = best
-        return self._reading(velocity)
+        return self._reading(velocity, vv)
 
 
 class BeliefTrack(NamedTuple):

@@ -11,7 +11,7 @@ import pytest
 from scipy import integrate, stats
 
 from psychic import GoalTracker, JumpDetector, OnlineInference, PsychicError, Trajectory
-from psychic.goal_belief import GoalBelief, belief_track, log_evidence
+from psychic.goal_belief import GoalBelief, belief_track, log_evidence, log_evidence_floats, logaddexp
 from psychic.goal_calibration import reliability
 
 DT = 0.05
@@ -167,6 +167,98 @@ def test_offline_and_online_share_the_core(sim):
     online = belief_track(traj.x, traj.dt, flags, traj.goals)
     np.testing.assert_array_equal(np.array([b.goal_probs for b in beliefs]), online.probs)
     np.testing.assert_array_equal([b.goal_index for b in beliefs], online.index)
+
+
+# ------------------------------------------------------------- Python floats against numpy
+def _numpy_belief_track(x, dt, jumps, goals, theta=4.0, hazard=1.0, evidence_s=0.25, speed_floor=0.05):
+    """The goal belief written with numpy arrays throughout (log_evidence, np.logaddexp, np.mean),
+    step for step as GoalBelief: the reference for its Python-float state."""
+    from collections import deque
+
+    from psychic.settle import SortedWindow
+
+    n, dim = x.shape
+    k = goals.shape[0]
+    logp = np.full(k, -math.log(k))
+    index = int(np.argmin(np.sum((goals - x[0]) ** 2, axis=1)))
+    steps, total, time, now, prev = deque(), np.zeros(dim), 0.0, 0.0, None
+    noise = [SortedWindow(200) for _ in range(dim)]
+    probs, labels, reach = [np.exp(logp)], [index], [speed_floor / theta]
+    for i in range(n - 1):
+        d, step, jump = x[i + 1] - x[i], float(dt[i]), bool(jumps[i].any())
+        now += step
+        if not jump:
+            if prev is not None:
+                q = (d - prev[0]) ** 2 / (step + prev[1])
+                for a, w in enumerate(noise):
+                    w.push(float(q[a]))
+            prev = (d, step)
+            steps.append((now, step, d))
+            total = total + d
+            time += step
+        while len(steps) > 1 and steps[0][0] <= now - evidence_s + 1e-9:
+            _, old_dt, old = steps.popleft()
+            total = total - old
+            time -= old_dt
+        v = total / time if time > 0 else np.zeros(dim)
+        h = -math.expm1(-hazard * step)
+        lp = np.logaddexp(-hazard * step + logp, math.log(h / k))
+        if time > 0 and len(noise[0]) >= 3:
+            var = (
+                float(np.mean([w.median() for w in noise])) / 0.454936423119572 if len(noise[0]) >= 5 else 0.0
+            )
+            s = math.sqrt(var / time + speed_floor**2)
+            lp = lp + min(step / evidence_s, 1.0) * log_evidence(x[i + 1], v, s, goals, theta)
+        top = float(np.max(lp))
+        logp = lp - (top + math.log(float(np.sum(np.exp(lp - top)))))
+        best = int(np.argmax(logp))
+        if best != index and logp[best] > math.log(0.5):
+            index = best
+        probs.append(np.exp(logp))
+        labels.append(index)
+        reach.append(max(math.sqrt(float(v @ v)), speed_floor) / theta)
+    return np.array(probs), np.array(labels), np.array(reach)
+
+
+def test_log_evidence_floats_is_log_evidence_bitwise():
+    """The Python-float likelihood against the numpy one on 3000 random cases: 1 to 5 goals on
+    1 to 4 axes, the hand on a goal, at rest or faster than the drift allows, noise 1e-4 to 1
+    m/s: the same bits."""
+    rng = np.random.default_rng(0)
+    for case in range(3000):
+        k, dim = int(rng.integers(1, 6)), int(rng.integers(1, 5))
+        goals = rng.normal(scale=0.3, size=(k, dim))
+        x = goals[rng.integers(k)].copy() if case % 7 == 0 else rng.normal(scale=0.3, size=dim)
+        v = np.zeros(dim) if case % 5 == 0 else rng.normal(scale=10 ** rng.uniform(-3, 0.5), size=dim)
+        s, theta = 10 ** rng.uniform(-4, 0), float(rng.uniform(0.5, 8.0))
+        ref = log_evidence(x, v, s, goals, theta)
+        ours = np.array(log_evidence_floats(x, v, float(v @ v), s, goals, theta))
+        assert ours.tobytes() == ref.tobytes(), (case, ours, ref)
+
+
+def test_logaddexp_is_numpys_bitwise():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=20000) * 10 ** rng.uniform(-3, 3, 20000)
+    b = np.where(rng.random(20000) < 0.1, a, a + rng.normal(size=20000) * 10 ** rng.uniform(-8, 2, 20000))
+    ours = np.array([logaddexp(p, q) for p, q in zip(a.tolist(), b.tolist(), strict=True)])
+    assert ours.tobytes() == np.logaddexp(a, b).tobytes()
+
+
+@pytest.mark.parametrize(("scenario", "dim", "k"), [("change-of-mind", 3, 2), ("tour", 2, 4), ("tour", 9, 3)])
+def test_goal_belief_equals_the_numpy_reference_bitwise(sim, scenario, dim, k):
+    """GoalBelief (Python-float state) against the numpy reference over whole records with
+    flagged jumps: probabilities, labels and reach bit for bit (9 axes: the noise mean is
+    numpy's pairwise sum)."""
+    traj = sim(scenario, 3).trajectory
+    x = np.tile(traj.x, (1, 3))[:, :dim] * np.linspace(1.0, 1.3, dim)
+    goals = np.tile(traj.goals, (2, 3))[:k, :dim] * np.linspace(1.0, 1.3, dim)
+    jumps = np.random.default_rng(2).random((x.shape[0] - 1, dim)) < 0.02
+    ours = belief_track(x, traj.dt, jumps, goals)
+    probs, labels, reach = _numpy_belief_track(x, traj.dt, jumps, goals)
+    assert ours.probs.tobytes() == probs.tobytes()
+    np.testing.assert_array_equal(ours.index, labels)
+    assert ours.reach.tobytes() == reach.tobytes()
+    assert len(set(labels.tolist())) >= 2  # the label moved: the comparison covers the switches
 
 
 def test_no_known_goals_gives_empty_probabilities():
