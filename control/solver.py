@@ -112,15 +112,19 @@ class OSQPSolver:
         if self._ext is not None:
             self._ext.solve()
             info, sol = self._ext.info, self._ext.solution
+            # each read of the compiled solution's x and y is a fresh float64 copy: ours to keep
             x, y, status_val, run_time = sol.x, sol.y, info.status_val, info.run_time
+            fresh = (type(x) is np.ndarray and type(y) is np.ndarray and x.dtype == y.dtype == np.float64
+                     and x.flags.owndata and y.flags.owndata)  # fmt: skip
         else:
             res = self._solver.solve(raise_error=False)
             x, y, status_val, run_time = res.x, res.y, res.info.status_val, res.info.run_time
+            fresh = False
         try:
             name, solved, inaccurate = self._status[status_val]
         except KeyError:
             raise SolverError(f"OSQP returned the status value {status_val!r}, not a SolverStatus") from None
         acceptable = solved or (inaccurate and self.accept_inaccurate)
-        return SolveResult(
-            np.array(x, dtype=float), np.array(y, dtype=float), name, acceptable, inaccurate, float(run_time)
-        )
+        if not fresh:
+            x, y = np.array(x, dtype=float), np.array(y, dtype=float)
+        return SolveResult(x, y, name, acceptable, inaccurate, float(run_time))
