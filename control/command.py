@@ -56,3 +56,12 @@ class Command:
     motion_factor: float = 1.0
     yield_factor: float = 1.0
     followed_model: bool = False
+
+    @classmethod
+    def trusted(cls, **fields: object) -> Command:
+        """A command from every one of its fields, unchecked: the gate's constructor (a frozen
+        dataclass's ``__init__`` sets each field through ``object.__setattr__``, several
+        microseconds for these 17)."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(fields)  # frozen: no __setattr__
+        return obj

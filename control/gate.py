@@ -176,7 +176,7 @@ class Gate:
             rollout = np.repeat(held[None, :], cfg.horizon + 1, axis=0)
         if started is not None:
             step_time = time.perf_counter() - started
-        return Command(
+        return Command.trusted(
             u=u, plan=plan, rollout=rollout, alpha=float(arb.alpha) if fallback is None else 0.0,
             goal=arb.goal if fallback is None else None, status=prop.status,
             solve_time=float(prop.solve_time), step_time=step_time, fallback=fallback, reason=reason,

@@ -43,8 +43,9 @@ __all__ = ["Prepared", "StepFunctions"]
 
 
 class Prepared(NamedTuple):
-    """``prepare``'s outputs (fresh arrays): rollout ``mean`` and ``var`` (N+1, D), ``sane``,
-    the QP's values for this step and the ``reference`` (N, D) they track."""
+    """``prepare``'s outputs: rollout ``mean`` and ``var`` (N+1, D), ``sane``, the QP's values
+    for this step and the ``reference`` (N, D) they track; fresh arrays, but for ``var`` when
+    ``sane`` (the function's buffer, overwritten by the next call)."""
 
     mean: np.ndarray
     var: np.ndarray
@@ -178,7 +179,8 @@ class StepFunctions:
         b.eval()
         mean, var, ok, q, lv, uv, c, ref = b.outputs
         data = QPData(self._Px, q.copy(), lv.copy(), uv.copy(), float(c[0]))
-        return Prepared(mean.copy(), var.copy(), bool(ok[0]), data, ref.copy())
+        sane = bool(ok[0])  # the variance is needed (by the caller's reference path) only when not
+        return Prepared(mean.copy(), var if sane else var.copy(), sane, data, ref.copy())
 
     def check(
         self, z: np.ndarray, data: QPData, p0: np.ndarray

@@ -88,6 +88,21 @@ def test_wrong_shapes_name_the_argument(model):
         pc.HindsightAssistance(MPCConfig(), np.zeros((2, 2)))
 
 
+def test_a_command_holds_every_field_and_stays_frozen(model):
+    """The gate builds commands through ``Command.trusted``: every field is there, as a
+    dataclass-built command has them, and a command cannot be changed."""
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(pc.Command)}
+    ctls = (pc.SharedControlMPC(model), pc.DirectTeleop(MPCConfig()), pc.PolicyBlending(MPCConfig()))
+    for ctl in ctls:
+        for hand in (np.array([0.1, 0.0, 0.2]), None):  # a passed proposal and a fallback
+            c = ctl.step(np.zeros(6), hand, None, 0.0)
+            assert set(vars(c)) == names and np.all(np.isfinite(c.u))
+            with pytest.raises(dataclasses.FrozenInstanceError):
+                c.alpha = 1.0
+
+
 def test_the_qp_matches_its_definition_and_keeps_its_pattern():
     """½ zᵀPz + qᵀz + c equals the cost written out term by term; only values change per step."""
     cfg = MPCConfig(horizon=6)
