@@ -24,7 +24,7 @@ filtered; the label moves to a goal once it holds the majority of the probabilit
 the dynamic goal itself, labelled with a known goal within ``match_radius`` and ``-1``
 (discovered) otherwise. Every mode reports the belief's probabilities (``goal_probs_``).
 
-:func:`goal_step`, :class:`psychic.goal_belief.GoalBelief` and
+:func:`goal_step` (:mod:`psychic.goal_motion`), :class:`psychic.goal_belief.GoalBelief` and
 :class:`psychic.settle.SettledScore` are the per-sample core that the offline :class:`GoalTracker`
 and the streaming :class:`psychic.OnlineInference` share.
 :func:`psychic.goal_dynamics.fit_goal_dynamics` fits the xi by SINDy (paper Table II).
@@ -44,6 +44,7 @@ from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
 from .goal_belief import BELIEF_DEFAULTS, BeliefTrack, belief_track
 from .goal_discovery import discover_goals
+from .goal_motion import goal_features, goal_step, goal_weights
 from .settle import settledness
 from .trajectory import Trajectory, check_trajectory, nearest_goal_index
 
@@ -96,65 +97,6 @@ def belief_params(theta: Any, hazard: Any, evidence_s: Any, speed_floor: Any) ->
         "evidence_s": as_positive("evidence_s", evidence_s),
         "speed_floor": as_positive("speed_floor", speed_floor),
     }
-
-
-# ----------------------------------------------------------------------------- eq 13
-def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarray:
-    """Eq 13's proximity weights (K,) of the point ``g``: ``softmax(-|g - g_k| / proximity)``."""
-    dist = np.linalg.norm(g - goals, axis=1)
-    w = np.exp(-(dist - dist.min()) / proximity)
-    return w / w.sum()
-
-
-def goal_features(
-    g: np.ndarray, x: np.ndarray, v_dir: np.ndarray, s_set: float, leap: float, goals: Any, proximity: float
-) -> np.ndarray:
-    """The four eq-13 terms (D, 4) at the dynamic goal ``g``: the rate is ``features @ xi``.
-
-    Columns: ``S_settled (X - g)``, ``S_move v_dir``, ``S_jump sigma_b v_dir`` (``leap`` is
-    ``S_jump sigma_b``, m) and ``S_move sum_k w_k (g_k - g)``.
-    """
-    s_move = 1.0 - s_set
-    pull = np.zeros_like(g)
-    if goals is not None:
-        w = goal_weights(g, goals, proximity)
-        pull = w @ goals - g
-    return np.column_stack([s_set * (x - g), s_move * v_dir, leap * v_dir, s_move * pull])
-
-
-def goal_step(
-    g: np.ndarray,
-    x: np.ndarray,
-    v_dir: np.ndarray,
-    s_set: float,
-    leap: float,
-    goals: np.ndarray | None,
-    xi: np.ndarray,
-    proximity: float,
-    dt: float,
-    reach: float = np.inf,
-    workspace: np.ndarray | None = None,
-) -> np.ndarray:
-    """One sample of eq 13: the dynamic goal after ``dt`` seconds.
-
-    ``leap`` is ``S_jump sigma_b`` (m): the estimated jump size on a step with a jump, else 0.
-    The linear pulls toward the hand (``a = xi1 S_settled``) and toward the weighted known goals
-    (``b = xi4 S_move``) are integrated exactly with the rest held over the step:
-    ``g + phi(k dt) (a (X - g) + b (gbar - g) + (xi2 S_move + xi3 S_jump sigma_b) v_dir)`` with
-    ``k = a + b`` and ``phi = (1 - exp(-k dt)) / k``. The result is then held within ``reach``
-    (m) of the hand ``x`` and inside the ``workspace`` box (2, D) when given.
-    """
-    f = goal_features(g, x, v_dir, s_set, leap, goals, proximity)
-    k = xi[0] * s_set + (xi[3] * (1.0 - s_set) if goals is not None else 0.0)
-    phi = -np.expm1(-k * dt) / k if k * dt > 1e-12 else dt
-    out = g + phi * (f @ xi)
-    ahead = out - x
-    dist = float(np.sqrt(ahead @ ahead))
-    if dist > reach:
-        out = x + ahead * (reach / dist)
-    if workspace is not None:
-        out = np.clip(out, workspace[0], workspace[1])
-    return out
 
 
 def goal_label(

@@ -280,8 +280,9 @@ class OnlineInference:
         leap = float(np.linalg.norm(self._jump_sizes[jump])) if jumped else 0.0
         self._evidence = ev = self._core.update(x, d, dt, jumped)
         self._g = goal_step(
-            self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box
-        )
+            self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box,
+            self._weights_g,
+        )  # fmt: skip
         self._goal, self._index = self._strategy(x, self._g)
         self._t, self._x = t, x
         self.n_samples_ += 1
@@ -319,10 +320,14 @@ class OnlineInference:
         self, t: float, x: np.ndarray, jump: np.ndarray, sync: bool, s: float, s_axes: np.ndarray
     ) -> Belief:
         dim = x.shape[0]
+        self._weights_g = None  # eq 13's weights of the dynamic goal, for its next step
         if self.goals is None:
             weights = np.zeros(0)
+        elif self.mode == "nn":
+            weights = goal_weights(x, self.goals, self.proximity)
         else:
-            weights = goal_weights(x if self.mode == "nn" else self._g, self.goals, self.proximity)
+            self._weights_g = goal_weights(self._g, self.goals, self.proximity)
+            weights = self._weights_g.copy()  # the belief's to keep or change
         h = self.horizon
         self._theta = self._sindy.features(x, self._goal)  # the next step's library rows
         if self.n_samples_:

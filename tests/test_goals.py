@@ -116,3 +116,39 @@ def test_bounded_dynamic_goal_and_its_fit(sim):
     assert abs(fit.rss_fitted / fit.rss_equal - 1.0) <= 0.1, (fit.xi, fit.rss_fitted, fit.rss_equal)
     own = fit_goal_dynamics(train)
     assert own.rss_fitted <= 1.1 * own.rss_equal
+
+
+def test_goal_step_equals_the_numpy_reference_bitwise():
+    """Eq 13's step in Python floats against the same step in numpy arrays, 4000 random cases: 1
+    to 9 axes, none or 1 to 5 known goals, settled or moving, with or without a jump push, the
+    reach bound and a workspace box, numpy or Python scalars: the same bits. Also the proximity
+    weights against numpy's softmax of the distances."""
+    from psychic.goal_motion import goal_step, goal_step_reference, goal_weights
+
+    rng = np.random.default_rng(0)
+    bound = 0
+    for case in range(4000):
+        dim = int(rng.integers(1, 10))
+        goals = None if case % 6 == 0 else rng.normal(scale=0.3, size=(int(rng.integers(1, 6)), dim))
+        g, x = rng.normal(scale=0.3, size=dim), rng.normal(scale=0.3, size=dim)
+        v = rng.normal(size=dim)
+        v_dir = v / np.linalg.norm(v)
+        s_set = float(rng.choice([0.0, 1.0, rng.random()]))
+        leap = float(rng.choice([0.0, rng.exponential(0.05)]))
+        xi = rng.uniform(0.0, 10.0, 4)
+        reach = float(rng.choice([np.inf, rng.exponential(0.1)]))
+        box = None if case % 3 else np.array([np.full(dim, -0.2), np.full(dim, 0.25)])
+        dt = rng.uniform(0.01, 0.1)
+        if case % 2:  # the offline tracker passes numpy scalars
+            s_set, leap, dt = np.float64(s_set), np.float64(leap), np.float64(dt)
+        args = (g, x, v_dir, s_set, leap, goals, xi, 0.1, dt, reach, box)
+        ours, ref = goal_step(*args), goal_step_reference(*args)
+        assert ours.tobytes() == ref.tobytes(), (case, ours, ref)
+        bound += bool(np.linalg.norm(ref - x) >= reach * (1 - 1e-12))
+        if goals is not None:
+            weights = goal_weights(g, goals, 0.1)
+            assert goal_step(*args, weights).tobytes() == ref.tobytes()
+            dist = np.linalg.norm(g - goals, axis=1)
+            w = np.exp(-(dist - dist.min()) / 0.1)
+            assert weights.tobytes() == (w / w.sum()).tobytes()
+    assert bound >= 200  # the reach bound was active in many cases

@@ -1,0 +1,141 @@
+"""One sample of the dynamic goal (paper eq 13): the per-sample core of :class:`psychic.GoalTracker`
+and :class:`psychic.OnlineInference` (:mod:`psychic.goals` describes the goal strategies).
+
+The dynamic goal, integrated at the sample rate from ``g_0 = X_0``::
+
+    g' = xi1 S_settled (X - g) + xi2 S_move v_dir + xi3 S_jump sigma_b v_dir δ(t - t_jump)
+         + xi4 S_move sum_k w_k (g_k - g),        w = softmax(-|g - g_k| / proximity)
+
+:func:`goal_step` runs in Python floats: with a few axes and goals numpy's per-call overhead is
+most of the cost, and each elementwise operation is the same IEEE one, while the matrix products,
+``sqrt`` of a dot product and ``expm1`` stay numpy calls on the same operands. So it returns the
+same bits as :func:`goal_step_reference`, the same step written with numpy arrays throughout
+(tests/test_goals.py compares them).
+
+Equation numbers are those of the paper this package implements: Bowman and Zhang,
+"Human Motion Intent Inferencing in Teleoperation Through a SINDy Paradigm".
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .settle import sum_like_numpy
+
+__all__ = ["goal_features", "goal_step", "goal_step_reference", "goal_weights"]
+
+
+def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarray:
+    """Eq 13's proximity weights (K,) of the point ``g``: ``softmax(-|g - g_k| / proximity)``.
+
+    As ``np.linalg.norm(g - goals, axis=1)``, then the softmax, in Python floats (numpy's ``exp``
+    once): the same bits."""
+    gl = g.tolist()
+    dist = [
+        math.sqrt(sum_like_numpy([(a - b) * (a - b) for a, b in zip(gl, row, strict=True)]))
+        for row in goals.tolist()
+    ]
+    low = min(dist)
+    w = np.exp(np.array([-(d - low) / proximity for d in dist]))
+    return w / sum_like_numpy(w.tolist())
+
+
+def goal_features(
+    g: np.ndarray, x: np.ndarray, v_dir: np.ndarray, s_set: float, leap: float, goals: Any, proximity: float
+) -> np.ndarray:
+    """The four eq-13 terms (D, 4) at the dynamic goal ``g``: the rate is ``features @ xi``.
+
+    Columns: ``S_settled (X - g)``, ``S_move v_dir``, ``S_jump sigma_b v_dir`` (``leap`` is
+    ``S_jump sigma_b``, m) and ``S_move sum_k w_k (g_k - g)``.
+    """
+    s_move = 1.0 - s_set
+    pull = np.zeros_like(g)
+    if goals is not None:
+        w = goal_weights(g, goals, proximity)
+        pull = w @ goals - g
+    return np.column_stack([s_set * (x - g), s_move * v_dir, leap * v_dir, s_move * pull])
+
+
+def goal_step(
+    g: np.ndarray,
+    x: np.ndarray,
+    v_dir: np.ndarray,
+    s_set: float,
+    leap: float,
+    goals: np.ndarray | None,
+    xi: np.ndarray,
+    proximity: float,
+    dt: float,
+    reach: float = np.inf,
+    workspace: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+) -> np.ndarray:
+    """One sample of eq 13: the dynamic goal after ``dt`` seconds.
+
+    ``leap`` is ``S_jump sigma_b`` (m): the estimated jump size on a step with a jump, else 0.
+    The linear pulls toward the hand (``a = xi1 S_settled``) and toward the weighted known goals
+    (``b = xi4 S_move``) are integrated exactly with the rest held over the step:
+    ``g + phi(k dt) (a (X - g) + b (gbar - g) + (xi2 S_move + xi3 S_jump sigma_b) v_dir)`` with
+    ``k = a + b`` and ``phi = (1 - exp(-k dt)) / k``. The result is then held within ``reach``
+    (m) of the hand ``x`` and inside the ``workspace`` box (2, D) when given. ``weights``, if
+    given, are :func:`goal_weights` of ``g`` (a caller that has them saves computing them again).
+    """
+    gl, xl, vl = g.tolist(), x.tolist(), v_dir.tolist()
+    s_move = 1.0 - s_set
+    if goals is not None:
+        w = goal_weights(g, goals, proximity) if weights is None else weights
+        pull = [s_move * (a - b) for a, b in zip((w @ goals).tolist(), gl, strict=True)]
+    else:
+        pull = [s_move * 0.0] * len(gl)
+    rows = [
+        [s_set * (a - b), s_move * v, leap * v, p] for a, b, v, p in zip(xl, gl, vl, pull, strict=True)
+    ]  # goal_features, row by row
+    rate = (np.array(rows) @ xi).tolist()
+    k = xi[0] * s_set + (xi[3] * (1.0 - s_set) if goals is not None else 0.0)
+    phi = -np.expm1(-k * dt) / k if k * dt > 1e-12 else dt
+    out = [a + phi * r for a, r in zip(gl, rate, strict=True)]
+    ahead = [o - a for o, a in zip(out, xl, strict=True)]
+    arr = np.array(ahead)
+    dist = float(np.sqrt(arr @ arr))
+    if dist > reach:
+        scale = reach / dist
+        out = [a + h * scale for a, h in zip(xl, ahead, strict=True)]
+    if workspace is not None:
+        return np.clip(np.array(out), workspace[0], workspace[1])
+    return np.array(out)
+
+
+def goal_step_reference(
+    g: np.ndarray,
+    x: np.ndarray,
+    v_dir: np.ndarray,
+    s_set: float,
+    leap: float,
+    goals: np.ndarray | None,
+    xi: np.ndarray,
+    proximity: float,
+    dt: float,
+    reach: float = np.inf,
+    workspace: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`goal_step` written with numpy arrays throughout (the reference it is tested against)."""
+    s_move = 1.0 - s_set
+    pull = np.zeros_like(g)
+    if goals is not None:
+        dist = np.linalg.norm(g - goals, axis=1)
+        w = np.exp(-(dist - dist.min()) / proximity)
+        pull = (w / w.sum()) @ goals - g
+    f = np.column_stack([s_set * (x - g), s_move * v_dir, leap * v_dir, s_move * pull])
+    k = xi[0] * s_set + (xi[3] * (1.0 - s_set) if goals is not None else 0.0)
+    phi = -np.expm1(-k * dt) / k if k * dt > 1e-12 else dt
+    out = g + phi * (f @ xi)
+    ahead = out - x
+    dist = float(np.sqrt(ahead @ ahead))
+    if dist > reach:
+        out = x + ahead * (reach / dist)
+    if workspace is not None:
+        out = np.clip(out, workspace[0], workspace[1])
+    return out
