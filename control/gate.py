@@ -15,9 +15,9 @@ Otherwise it falls back, in order, to
    is a valid hand and robot state;
 3. ``"brake"``: stop as fast as the limits allow.
 
-Whatever was chosen is then clipped to the limits (:func:`~psychic.control.limits.clip_command`),
-so no NaN, inf or out-of-bounds command leaves a step. Every status and fallback is counted
-in :attr:`Gate.stats`.
+Whatever was chosen is then clipped to the limits (:func:`~psychic.control.limits.clip_command`,
+evaluated compiled by :class:`~psychic.control.clip_function.CompiledClip`), so no NaN, inf or
+out-of-bounds command leaves a step. Every status and fallback is counted in :attr:`Gate.stats`.
 """
 
 from __future__ import annotations
@@ -30,10 +30,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .arbitration import Arbitration
+from .clip_function import CompiledClip
 from .command import Command
 from .config import MPCConfig
 from .inputs import StepInput
-from .limits import brake_command, clip_command, constant_accel, integrate, operator_command, sane
+from .limits import brake_command, constant_accel, integrate, operator_command, sane
 
 __all__ = ["Gate", "Proposal"]
 
@@ -68,6 +69,7 @@ class Gate:
 
     def __init__(self, config: MPCConfig) -> None:
         self.config = config
+        self._clip = CompiledClip(config)  # clip_command, compiled (the same values)
         self.reset()
 
     def reset(self) -> None:
@@ -156,7 +158,7 @@ class Gate:
             else:
                 fallback = "brake"
                 u = brake_command(v, cfg) if self._has_state else np.zeros(cfg.n_axes)
-        u = clip_command(np.asarray(u, dtype=float), p, v, self.u_prev, cfg)
+        u = self._clip(np.asarray(u, dtype=float), p, v, self.u_prev)
         if fallback is None:
             self._accels, self._age = prop.accels, 0
         elif fallback == "shifted":
@@ -199,7 +201,7 @@ class Gate:
             out[0], pk, vk, uk, u_last = p, p, v, u, self.u_prev
             for k in range(n):
                 if k:
-                    uk = clip_command(brake_command(vk, cfg), pk, vk, u_last, cfg)
+                    uk = self._clip(brake_command(vk, cfg), pk, vk, u_last)
                 pk, vk, u_last = pk + vk * dt + 0.5 * dt**2 * uk, vk + uk * dt, uk
                 out[k + 1] = pk
             return out

@@ -159,3 +159,23 @@ def test_the_clip_keeps_its_priorities():
     edge = np.array([0.49, 0.0, 0.2])  # 1 cm from the wall at 0.5 m/s: the workspace binds
     u = clip_command(np.array([4.0, 0, 0]), edge, np.array([0.1, 0, 0]), np.array([0.0, 0, 0]), cfg)
     assert edge[0] + 0.1 * cfg.dt + 0.5 * cfg.dt**2 * u[0] <= 0.5 + 1e-12
+
+
+@pytest.mark.parametrize(
+    "cfg", [MPCConfig(), MPCConfig(max_speed=0.3, max_accel=1.5, workspace=((-0.2,) * 3, (0.3,) * 3))]
+)
+def test_the_gates_compiled_clip_equals_clip_command(cfg):
+    """The gate clips through CompiledClip: bitwise the values of clip_command, from states well
+    inside the limits to states beyond every one of them (too fast, outside the box)."""
+    from psychic.control.clip_function import CompiledClip
+
+    clip, rng = CompiledClip(cfg), np.random.default_rng(7)
+    edges = 0
+    for i in range(20000):
+        scale = [0.1, 1.0, 10.0, 100.0][i % 4]
+        u, prev = rng.normal(0, scale, 3), rng.normal(0, scale, 3)
+        p, v = rng.uniform(-0.7, 0.7, 3), rng.normal(0, scale / 5, 3)
+        want = clip_command(u, p, v, prev, cfg)
+        np.testing.assert_array_equal(clip(u, p, v, prev), want)
+        edges += bool(np.any(np.abs(want) == cfg.max_accel))
+    assert edges > 5000  # the actuator bound was reached often

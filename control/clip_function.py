@@ -1,0 +1,65 @@
+""":func:`~psychic.control.limits.clip_command` as a compiled CasADi function, for the gate.
+
+The clip runs on every command of every controller. Written in Python floats it is a few dozen
+interpreted operations per axis; :class:`CompiledClip` forms the same interval intersections
+symbolically once per configuration (``if_else``, ``fmin``, ``fmax`` in place of the branches)
+and evaluates them through a CasADi function buffer. ``clip_command`` stays the reference; the
+tests compare the two.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .config import MPCConfig
+
+__all__ = ["CompiledClip"]
+
+
+def _intersect(lo: Any, hi: Any, lo2: Any, hi2: Any) -> tuple[Any, Any]:
+    """[lo, hi] ∩ [lo2, hi2]; an empty intersection collapses to the edge of [lo, hi] nearest it."""
+    below, above = hi2 < lo, lo2 > hi
+    new_lo = ca.if_else(below, lo, ca.if_else(above, hi, ca.fmax(lo2, lo)))
+    new_hi = ca.if_else(below, lo, ca.if_else(above, hi, ca.fmin(hi2, hi)))
+    return new_lo, new_hi
+
+
+class CompiledClip:
+    """``clip(u, p, v, u_prev) -> u`` (D,) within the limits of ``config``, as ``clip_command``.
+
+    Inputs must be finite (the gate's are).
+    """
+
+    def __init__(self, config: MPCConfig) -> None:
+        d = config.n_axes
+        dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_jerk * config.dt
+        k = 2.0 / dt**2
+        lo_box, hi_box = config.workspace
+        u, p, v, w = (ca.SX.sym(n, d) for n in ("u", "p", "v", "u_prev"))
+        out = []
+        for i in range(d):
+            lo, hi = ca.SX(-a), ca.SX(a)
+            reach = p[i] + v[i] * dt
+            for lo2, hi2 in (
+                ((-vmax - v[i]) / dt, (vmax - v[i]) / dt),
+                ((lo_box[i] - reach) * k, (hi_box[i] - reach) * k),
+                (w[i] - j, w[i] + j),
+            ):
+                lo, hi = _intersect(lo, hi, lo2, hi2)
+            out.append(ca.fmin(ca.fmax(u[i], lo), hi))
+        f = ca.Function("clip_command", [u, p, v, w], [ca.vertcat(*out)])
+        self._in = [np.zeros(d) for _ in range(4)]
+        self._out = np.zeros(d)
+        self._buffer, self._eval = f.buffer()
+        for i, arr in enumerate(self._in):
+            self._buffer.set_arg(i, memoryview(arr))
+        self._buffer.set_res(0, memoryview(self._out))
+
+    def __call__(self, u: np.ndarray, p: np.ndarray, v: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+        x = self._in
+        x[0][:], x[1][:], x[2][:], x[3][:] = u, p, v, u_prev
+        self._eval()
+        return self._out.copy()
