@@ -35,7 +35,18 @@ from typing import Any
 import numpy as np
 
 from ._ssr import polynomial_powers, ssr_normal
-from ._validation import as_array, as_choice, as_fraction, as_int, as_positive, check_sample
+from ._validation import (
+    MAX_POSITION_M,
+    MAX_TIME_S,
+    MIN_POSITION_M,
+    MIN_STEP_S,
+    as_array,
+    as_choice,
+    as_fraction,
+    as_int,
+    as_positive,
+    check_sample,
+)
 from .belief import Belief
 from .exceptions import ValidationError
 from .goal_belief import BELIEF_DEFAULTS, GoalBelief
@@ -51,13 +62,11 @@ from .goals import (
 )
 from .linear import LinearOperator
 from .online_jumps import StreamingJumpTest
-from .online_km import StreamingKM, km_summary
+from .online_km import StreamingKM, km_summary, noise_terms
 from .online_nll import StreamingNLL
 from .online_sindy import StreamingSindy
 from .operator import OperatorModel
 from .settle import SettledScore
-from .sindy import SindyOperator
-from .trajectory import default_axes
 
 __all__ = ["Belief", "OnlineInference"]
 
@@ -256,7 +265,7 @@ class OnlineInference:
             raise ValidationError(f"t: expected a time in seconds, got {t!r}") from None
         if not math.isfinite(t):
             raise ValidationError(f"t: expected a finite time, got {t}")
-        x = check_sample("x", x, t, self._t)  # finite, real, in the domain, a step >= 1 us
+        x = self._checked(t, x)  # finite, real, in the domain, a step >= 1 us
         if self._x is None:
             self._start(t, x)
             self._t, self._x = t, x
@@ -294,27 +303,27 @@ class OnlineInference:
             self._nll.update(t, x)
         return self._belief(t, x, jump, sync, s, s_axes)
 
-    def _noise_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """sigma², sigma_b² and lambda (D,) of the stream so far.
+    def _checked(self, t: float, x: Any) -> np.ndarray:
+        """``check_sample``'s verdict on the sample: for a float64 array like the last sample with
+        every value in the domain, cheaply (the array itself, as check_sample returns it)."""
+        last = self._x
+        if (
+            type(x) is np.ndarray and last is not None and x.dtype == last.dtype and x.shape == last.shape
+            and abs(t) <= MAX_TIME_S and t - self._t >= MIN_STEP_S
+            and all(v == 0.0 or MIN_POSITION_M <= abs(v) <= MAX_POSITION_M for v in x.tolist())
+        ):  # fmt: skip
+            return x
+        return check_sample("x", x, t, self._t)
 
-        sigma²: the residual power of the calm steps per second (the current SINDy fit's
-        residual, from the dt²-weighted sums; the local-drift residual with NLL). sigma_b²: the
-        mean squared residual of the jump steps less one step's diffusion. lambda: jumps per
-        second. Per axis in Python floats (numpy's operations, a fraction of its overhead).
-        """
+    def _noise_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """sigma², sigma_b² and lambda (D,) of the stream so far (:func:`psychic.online_km.noise_terms`):
+        the residuals are the current SINDy fit's (from the dt²-weighted sums), or with NLL the
+        local drift's."""
         if self.model == "sindy":
             calm, jumps = self._sindy.residual_power()
         else:
             calm, jumps = self._calm_e2, self._jump_e2
-        n_jumps, calm_time, elapsed = self._jumps.counts()
-        mean_dt = elapsed / max(self.n_samples_, 1)
-        s2 = [c / max(ct, 1e-300) for c, ct in zip(calm.tolist(), calm_time, strict=True)]
-        jv = [
-            max(j / max(nj, 1.0) - v * mean_dt, 0.0) if nj > 0 else 0.0
-            for j, nj, v in zip(jumps.tolist(), n_jumps, s2, strict=True)
-        ]
-        lam = [nj / max(elapsed, 1e-300) for nj in n_jumps]
-        return np.array(s2), np.array(jv), np.array(lam)
+        return noise_terms(calm, jumps, *self._jumps.counts(), self.n_samples_)
 
     def _belief(
         self, t: float, x: np.ndarray, jump: np.ndarray, sync: bool, s: float, s_axes: np.ndarray
@@ -338,23 +347,7 @@ class OnlineInference:
         lazy: dict[str, Callable[[], Any]] = {}
         eager: dict[str, Any] = {}
         if self.model == "sindy":
-            theta, coef, x_now = self._theta, self._sindy.coef.copy(), x.copy()  # refits write coef in place
-            powers, degree = self._powers, self.degree  # this update's, whatever the stream does later
-
-            def model() -> OperatorModel:
-                snapshot = SindyOperator.from_coefficients(
-                    powers, coef, s2, lam, jv, axes=default_axes(dim), degree=degree
-                )
-                # Degree 1: the drift c0 + c1 x + c2 g is linear in x, so one exponential-integrator
-                # step is exact and the propagated transition takes one instead of 40 (the same
-                # moments to rounding).
-                snapshot.linear_drift = degree == 1
-                return snapshot
-
-            def prediction() -> np.ndarray:  # zero-mean jumps: the held-drift density's MAP is its mean
-                return x_now + np.einsum("ap,ap->a", theta, coef) * h
-
-            lazy = {"model": model, "prediction": prediction}
+            lazy = self._sindy.deferred_fields(self._theta, x, (s2, lam, jv), h)
         elif self._nll.model is not None:
             nll = self._nll.model
             eager = {"model": nll, "prediction": nll.predict(x[None], self._goal[None], h)[0]}

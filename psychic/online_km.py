@@ -9,7 +9,7 @@ import numpy as np
 from .jump_law import jump_parameters
 from .kramers_moyal import KMSummary
 
-__all__ = ["StreamingKM", "km_summary"]
+__all__ = ["StreamingKM", "km_summary", "noise_terms"]
 
 
 class StreamingKM:
@@ -54,3 +54,26 @@ def km_summary(moments: np.ndarray | None, n_axes: int) -> KMSummary:
     m1, m2, m4, m6 = (moments[..., i, :].copy() for i in range(4))  # the caller's to keep or change
     jv, lam, s2 = jump_parameters(m2, m4, m6)
     return KMSummary(m1=m1, m2=m2, m4=m4, m6=m6, jump_var=jv, jump_rate=lam, diffusion=s2)
+
+
+def noise_terms(
+    calm: np.ndarray, jumps: np.ndarray, n_jumps: list[float], calm_time: list[float], elapsed: float,
+    n_steps: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """sigma² (m²/s), sigma_b² (m²) and lambda (1/s), each (D,), of a stream of ``n_steps`` steps
+    over ``elapsed`` seconds: ``calm`` and ``jumps`` (D,) the residual power sum(e²) (m²) of its
+    calm and of its jump steps, ``n_jumps`` the jumps and ``calm_time`` the seconds without a jump
+    per axis.
+
+    sigma²: the calm residual power per second. sigma_b²: the mean squared residual of the jump
+    steps less one step's diffusion. lambda: jumps per second. Per axis in Python floats
+    (numpy's operations, a fraction of its overhead).
+    """
+    mean_dt = elapsed / max(n_steps, 1)
+    s2 = [c / max(ct, 1e-300) for c, ct in zip(calm.tolist(), calm_time, strict=True)]
+    jv = [
+        max(j / max(nj, 1.0) - v * mean_dt, 0.0) if nj > 0 else 0.0
+        for j, nj, v in zip(jumps.tolist(), n_jumps, s2, strict=True)
+    ]
+    lam = [nj / max(elapsed, 1e-300) for nj in n_jumps]
+    return np.array(s2), np.array(jv), np.array(lam)

@@ -12,6 +12,7 @@ and jump variance follow.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,8 @@ import numpy as np
 from ._ssr import NormalEquations, polynomial_features, ssr_normal
 from ._ssr_batch import ssr_normal_many
 from ._ssr_scalar import SMALL_P, ssr_small_fit
+from .sindy import SindyOperator
+from .trajectory import default_axes
 
 __all__ = ["StreamingSindy"]
 
@@ -61,6 +64,8 @@ class StreamingSindy:
 
     def features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Library rows (D, p) of (x_a, g_a), bit-identical to pysindy's products."""
+        if self.degree == 1:  # 1, x, g: the values of the products below (x**1 * g**0 == x)
+            return np.array([[1.0, a, b] for a, b in zip(x.tolist(), g.tolist(), strict=True)])
         if self.degree <= 2:  # pow with exponent <= 2 is exact: x**2 == x*x, x**1 * g**1 == x*g
             return x[:, None] ** self.powers[:, 0] * g[:, None] ** self.powers[:, 1]
         return polynomial_features(x, g, self.powers)
@@ -121,3 +126,29 @@ class StreamingSindy:
         quad = np.einsum("ap,kapq,aq->ka", w, self._res_gram, w)
         calm, jumps = np.maximum(self._res_yy - 2.0 * fit + quad, 0.0)
         return calm, jumps
+
+    def deferred_fields(
+        self, theta: np.ndarray, x: np.ndarray, noise: tuple[np.ndarray, ...], horizon: float
+    ) -> dict[str, Callable[[], Any]]:
+        """A belief's deferred ``model`` (the snapshot of the current coefficients with the
+        stream's noise terms ``(sigma², lambda, sigma_b²)``, each (D,)) and ``prediction`` (the
+        MAP position ``horizon`` seconds ahead of ``x`` with library rows ``theta`` (D, p)), from
+        this step's values whatever the stream does later."""
+        coef, x_now = self.coef.copy(), x.copy()  # refits write coef in place
+        powers, degree, (s2, lam, jv) = self.powers, self.degree, noise
+        dim = x.shape[0]
+
+        def model() -> SindyOperator:
+            snapshot = SindyOperator.from_coefficients(
+                powers, coef, s2, lam, jv, axes=default_axes(dim), degree=degree
+            )
+            # Degree 1: the drift c0 + c1 x + c2 g is linear in x, so one exponential-integrator
+            # step is exact and the propagated transition takes one instead of 40 (the same
+            # moments to rounding).
+            snapshot.linear_drift = degree == 1
+            return snapshot
+
+        def prediction() -> np.ndarray:  # zero-mean jumps: the held-drift density's MAP is its mean
+            return x_now + np.einsum("ap,ap->a", theta, coef) * horizon
+
+        return {"model": model, "prediction": prediction}

@@ -120,6 +120,23 @@ def test_online_drift_equals_pysindy_with_irregular_sampling(sim):
             assert worst <= 1e-8 and ties == 0, (seed, mode, worst, ties)
 
 
+def test_library_rows_equal_pysindys_products():
+    """The streamed degree-1 library rows, written out as 1, x, g, against
+    psychic._ssr.polynomial_features (pysindy's products), bit for bit, on 2000 random rows over
+    60 decades with signed zeros."""
+    from psychic.online_sindy import StreamingSindy
+
+    rng = np.random.default_rng(0)
+    powers = polynomial_powers(1)
+    lib = StreamingSindy(3, powers, 1, {})
+    for i in range(2000):
+        x, g = (rng.normal(size=3) * 10 ** rng.uniform(-30, 30, 3) for _ in range(2))
+        if i % 10 == 0:
+            x[0], g[1] = 0.0, -0.0
+        ref = np.stack([polynomial_features(x[a], g[a], powers)[0] for a in range(3)])
+        assert lib.features(x, g).tobytes() == ref.tobytes(), (x, g)
+
+
 def test_prediction_is_the_drift_step(sim):
     """prediction = x + mu(x, goal) horizon with the belief's own coefficients."""
     traj = sim("two-goal", 0, duration=30.0).trajectory
@@ -481,6 +498,37 @@ def test_bad_samples_are_refused(samples, match):
         for t, x in samples:
             oi.update(t, x)
     assert isinstance(info.value, ValueError)
+
+
+def test_sample_check_agrees_with_check_sample():
+    """The update's cheap check of a second sample against check_sample, on arrays and other
+    inputs in and out of the domain (NaN, inf, beyond 1e6 m, below 1e-30 m, -0.0, integer and
+    big-endian arrays, lists, steps under 1 us, times beyond 1e12 s): the same array back, or the
+    same error."""
+    from psychic._validation import check_sample
+
+    big = np.array([0.1, -0.2, 0.3], dtype=">f8")
+    cases = [
+        (0.05, np.array([0.1, -0.2, 0.3])), (0.05, np.array([0.0, -0.0, 1e6])),
+        (0.05, np.array([1e-30, 0, 0])), (0.05, np.array([1e-31, 0, 0])),
+        (0.05, np.array([1e6 * (1 + 1e-15), 0, 0])),
+        (0.05, np.array([np.nan, 0, 0])), (0.05, np.array([0, -np.inf, 0])), (0.05, np.array([1, 2, 3])),
+        (0.05, big), (0.05, [0.1, 0.2, 0.3]), (0.0 + 5e-7, np.zeros(3)), (1e12, np.zeros(3)),
+        (2e12, np.zeros(3)), (0.05, np.zeros((1, 3))),
+    ]  # fmt: skip
+    for t, x in cases:
+        oi = OnlineInference(DT, GOALS, "det")
+        oi.update(0.0, np.zeros(3))
+        try:
+            expected = check_sample("x", x, t, 0.0)
+        except PsychicError as exc:
+            with pytest.raises(type(exc), match=re.escape(str(exc))):
+                oi.update(t, x)
+            continue
+        oi.update(t, x)
+        if expected is x:  # a float64 array: kept as it is, as check_sample keeps it
+            assert oi._x is x
+        assert oi._x.dtype == np.float64 and oi._x.tobytes() == expected.tobytes()
 
 
 @pytest.mark.parametrize(
