@@ -47,6 +47,10 @@ class RolloutTrust:
         self.rate = 1.0 - math.exp(-config.dt / config.trust_memory_s)
         self.lo, self.hi = config.workspace_lo, config.workspace_hi
         self.d = config.n_axes
+        # per ring position of the next rollout: the slots of the rollouts made 1..N samples ago
+        ages = np.arange(1, self.n + 1)
+        self._by_age = (np.arange(self.n)[:, None] - ages) % self.n
+        self._ages, self._ages_f = ages, ages.astype(float)
         self.reset()
 
     def reset(self) -> None:
@@ -76,6 +80,15 @@ class RolloutTrust:
         if not math.isfinite(t) or t <= self._last_t:
             return
         self._last_t = t
+        # The regular case: the rollout made k samples ago is due at its k-th step, for every k.
+        # Then the rule below selects exactly these (|s - k| < 1/4 rounds s to k), each k once.
+        slots = self._by_age[self._next]
+        steps = (t - self._times[slots]) / self.dt
+        if (np.abs(steps - self._ages_f) < 0.25).all():
+            err = hand - self._means[slots, self._ages]
+            rows = self._mse[1:]
+            rows += self.rate * (np.minimum(err * err, self.prior) - rows)
+            return
         steps = (t - self._times) / self.dt
         k = np.rint(steps)
         slots = ((np.abs(steps - k) < 0.25) & (k >= 1) & (k <= self.n)).nonzero()[0]

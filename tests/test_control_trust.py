@@ -70,17 +70,22 @@ def reference_observe(times, means, mse, rate, prior, t, hand):
         mse[k] = mse[k] + rate * (np.minimum(err * err, prior) - mse[k])
 
 
-def test_scoring_equals_the_array_rule_on_irregular_late_and_repeated_samples():
-    """Jittered stamps near the quarter-step edges, dropouts, repeats and older stamps."""
+@pytest.mark.parametrize("regular", [False, True])
+def test_scoring_equals_the_array_rule_on_irregular_late_and_repeated_samples(regular):
+    """Jittered stamps near the quarter-step edges, dropouts, repeats and older stamps; and
+    regular 20 Hz stamps with a small jitter (the common case, which takes a shortcut)."""
     rng = np.random.default_rng(4)
     trust = RolloutTrust(CFG)
     mse = np.full((N + 1, D), CFG.trust_prior_var)
     times, means, slot, last, t, scored = [math.nan] * N, np.zeros((N, N + 1, D)), 0, -math.inf, 0.0, 0
-    for _ in range(3000):
-        t += (
-            DT * rng.choice([1.0, 1.0, 2.0, 0.0, -1.0])
-            + rng.choice([0.0, 0.0, 1.0, -1.0]) * rng.uniform(0.2, 0.3) * DT
-        )
+    for i in range(3000):
+        if regular:
+            t = (i + 1) * DT + rng.uniform(-0.1, 0.1) * DT
+        else:
+            t += (
+                DT * rng.choice([1.0, 1.0, 2.0, 0.0, -1.0])
+                + rng.choice([0.0, 0.0, 1.0, -1.0]) * rng.uniform(0.2, 0.3) * DT
+            )
         hand = rng.normal(0, 0.05, D)
         before = mse.copy()
         trust.observe(t, hand)
