@@ -124,52 +124,38 @@ def log_evidence_floats(
     batch an element is in)."""
     r = goals - x
     dist = np.sqrt(np.einsum("kd,kd->k", r, r))
-    if dist.all():  # the hand on no goal (the where below leaves nothing out)
+    near = dist.tolist()
+    if all(near):  # the hand on no goal (the where below leaves nothing out)
         e = r / dist[:, None]
     else:
         e = np.divide(r, dist[:, None], out=np.zeros_like(r), where=dist[:, None] > 0)
     v_par = (e @ v).tolist()
-    perp = []
-    for vp in v_par:
-        p2 = vv - vp * vp
-        perp.append(p2 if p2 > 0.0 else 0.0)  # as np.maximum(., 0.0): p2 is never -0.0 here
-    near = [theta * dv for dv in dist.tolist()]
+    # np.maximum(vv - v_par**2, 0.0) (the difference is never -0.0 here)
+    perp = [p2 if p2 > 0.0 else 0.0 for p2 in [vv - vp * vp for vp in v_par]]
+    near = [theta * dv for dv in near]
     k = len(near)
-    segments = [
-        *zip(v_par, perp, near, strict=True),
-        *zip(v_par, perp, [_TAIL_FACTOR * c for c in near], strict=True),
-    ]
-    point, cc, hi, args_a, args_b = [], [], [], [], []
+    # Both speed ranges of every goal (near, then fast): _log_segment's steps element by element.
+    v_par, perp, c = v_par + v_par, perp + perp, near + [_TAIL_FACTOR * c for c in near]
     floor = 1e-6 * s
-    for vp, _, c in segments:
-        at = c <= floor
-        c_used = 1.0 if at else c
-        h, lo = vp / s, (vp - c_used) / s
-        point.append(at)
-        cc.append(c_used)
-        hi.append(h)
-        if lo > 0:  # both in the upper tail: the survival functions (_log_ndtr_diff)
-            args_a.append(-lo)
-            args_b.append(-h)
-        else:
-            args_a.append(h)
-            args_b.append(lo)
-    m = len(segments)
-    ln = log_ndtr(np.array(args_a + args_b)).tolist()
-    gap = []
-    for a, b in zip(ln[:m], ln[m:], strict=True):
-        d = b - a
-        gap.append(d if d < -1e-300 else -1e-300)
-    em1 = np.expm1(np.array(gap)).tolist()
-    logs = np.log(np.array([-q for q in em1] + cc)).tolist()
+    point = [ci <= floor for ci in c]
+    cc = [1.0 if at else ci for at, ci in zip(point, c, strict=True)]
+    hi = [vp / s for vp in v_par]
+    lo = [(vp - ci) / s for vp, ci in zip(v_par, cc, strict=True)]
+    # _log_ndtr_diff: both in the upper tail (lo > 0) takes the survival functions
+    ln = log_ndtr(
+        np.array(
+            [-b if b > 0 else a for a, b in zip(hi, lo, strict=True)]
+            + [-a if b > 0 else b for a, b in zip(hi, lo, strict=True)]
+        )
+    ).tolist()
+    m = len(c)
+    gap = [d if d < -1e-300 else -1e-300 for d in [b - a for a, b in zip(ln[:m], ln[m:], strict=True)]]
+    logs = np.log(np.array([-q for q in np.expm1(np.array(gap)).tolist()] + cc)).tolist()
     log_s, s2 = math.log(s), s**2
-    vals = []
-    for j, (vp2, at, h) in enumerate(zip([seg[1] for seg in segments], point, hi, strict=True)):
-        if at:
-            val = -0.5 * (h * h) - _HALF_LOG_2PI - log_s
-        else:
-            val = ln[j] + logs[j] - logs[m + j]
-        vals.append(val - 0.5 * vp2 / s2)
+    vals = [
+        (-0.5 * (h * h) - _HALF_LOG_2PI - log_s if at else a + q - lc) - 0.5 * p2 / s2
+        for at, h, a, q, lc, p2 in zip(point, hi, ln, logs, logs[m:], perp, strict=False)
+    ]
     return [logaddexp(_LOG_NEAR + a, _LOG_FAST + b) for a, b in zip(vals[:k], vals[k:], strict=True)]
 
 

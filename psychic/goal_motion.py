@@ -34,10 +34,18 @@ def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarr
     As ``np.linalg.norm(g - goals, axis=1)``, then the softmax, in Python floats (numpy's ``exp``
     once): the same bits."""
     gl = g.tolist()
-    dist = [
-        math.sqrt(sum_like_numpy([(a - b) * (a - b) for a, b in zip(gl, row, strict=True)]))
-        for row in goals.tolist()
-    ]
+    if len(gl) < 8:  # numpy sums fewer than eight values left to right
+        dist = []
+        for row in goals.tolist():
+            acc = 0.0
+            for a, b in zip(gl, row, strict=True):
+                acc += (a - b) * (a - b)
+            dist.append(math.sqrt(acc))
+    else:
+        dist = [
+            math.sqrt(sum_like_numpy([(a - b) * (a - b) for a, b in zip(gl, row, strict=True)]))
+            for row in goals.tolist()
+        ]
     low = min(dist)
     w = np.exp(np.array([-(d - low) / proximity for d in dist]))
     return w / sum_like_numpy(w.tolist())

@@ -285,8 +285,8 @@ class OnlineInference:
             self._calm_e2 += np.where(~jump, e**2, 0.0)
             self._jump_e2 += np.where(jump, e**2, 0.0)
         s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
-        jumped = bool(jump.any())
-        leap = float(np.linalg.norm(self._jump_sizes[jump])) if jumped else 0.0
+        jumped = True in jump.tolist()
+        leap = float(np.linalg.norm(np.sqrt(self._jump_var)[jump])) if jumped else 0.0
         self._evidence = ev = self._core.update(x, d, dt, jumped)
         self._g = goal_step(
             self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box,
@@ -320,9 +320,9 @@ class OnlineInference:
         the residuals are the current SINDy fit's (from the dt²-weighted sums), or with NLL the
         local drift's."""
         if self.model == "sindy":
-            calm, jumps = self._sindy.residual_power()
+            calm, jumps = self._sindy.residual_power_floats()
         else:
-            calm, jumps = self._calm_e2, self._jump_e2
+            calm, jumps = self._calm_e2.tolist(), self._jump_e2.tolist()
         return noise_terms(calm, jumps, *self._jumps.counts(), self.n_samples_)
 
     def _belief(
@@ -343,7 +343,7 @@ class OnlineInference:
             s2, jv, lam = self._noise_terms()
         else:
             s2 = lam = jv = np.zeros(dim)
-        self._jump_sizes = np.sqrt(jv)  # the next step's jump push (eq 13), causal
+        self._jump_var = jv  # its root is the next step's jump push (eq 13), causal
         lazy: dict[str, Callable[[], Any]] = {}
         eager: dict[str, Any] = {}
         if self.model == "sindy":
@@ -368,12 +368,13 @@ class OnlineInference:
             goal=self._goal.copy(),
             goal_index=self._index,
             goal_weights=weights,
-            goal_probs=self._evidence.probs.copy(),
-            jump=jump.copy(),
+            # new arrays of this update that nothing here keeps using: the belief's own
+            goal_probs=self._evidence.probs,
+            jump=jump,
             synchronous=bool(sync),
             settled=float(s),
-            settled_axes=np.asarray(s_axes, dtype=float).copy(),
-            velocity=self._velocity.copy(),
+            settled_axes=s_axes,
+            velocity=self._velocity,
             dynamic_goal=self._g.copy(),
             horizon=h,
             km_moments=moments,

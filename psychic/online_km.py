@@ -57,7 +57,7 @@ def km_summary(moments: np.ndarray | None, n_axes: int) -> KMSummary:
 
 
 def noise_terms(
-    calm: np.ndarray, jumps: np.ndarray, n_jumps: list[float], calm_time: list[float], elapsed: float,
+    calm: list[float], jumps: list[float], n_jumps: list[float], calm_time: list[float], elapsed: float,
     n_steps: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """sigma² (m²/s), sigma_b² (m²) and lambda (1/s), each (D,), of a stream of ``n_steps`` steps
@@ -70,10 +70,10 @@ def noise_terms(
     (numpy's operations, a fraction of its overhead).
     """
     mean_dt = elapsed / max(n_steps, 1)
-    s2 = [c / max(ct, 1e-300) for c, ct in zip(calm.tolist(), calm_time, strict=True)]
+    s2 = [c / max(ct, 1e-300) for c, ct in zip(calm, calm_time, strict=True)]
     jv = [
         max(j / max(nj, 1.0) - v * mean_dt, 0.0) if nj > 0 else 0.0
-        for j, nj, v in zip(jumps.tolist(), n_jumps, s2, strict=True)
+        for j, nj, v in zip(jumps, n_jumps, s2, strict=True)
     ]
     lam = [nj / max(elapsed, 1e-300) for nj in n_jumps]
     return np.array(s2), np.array(jv), np.array(lam)

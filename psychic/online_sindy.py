@@ -84,7 +84,7 @@ class StreamingSindy:
         # The same sums weighted by dt², split by the jump flags (0: calm steps, 1: jumps):
         # the residual power sum(e²) = sum(dt² (y - θ·w)²) of the current fit, in O(p²).
         w = dt * dt
-        if not jump.any():  # the jump sums would gain exact zeros: left as they are
+        if True not in jump.tolist():  # the jump sums would gain exact zeros: left as they are
             wy = w * y
             self._res_gram[0] += w * outer
             self._res_rhs[0] += wy[:, None] * theta
@@ -103,9 +103,11 @@ class StreamingSindy:
             return  # fewer samples than library terms
         if self._scalar is not None:
             sums = zip(self._gram.tolist(), self._rhs.tolist(), self._yy.tolist(), strict=True)
+            rows = self.coef.tolist()
             for a, (gram, rhs, yy) in enumerate(sums):
                 if all(gram[i][i] > 0 for i in range(p)):  # an all-zero column waits, as below
-                    self.coef[a] = ssr_small_fit(gram, rhs, yy, **self._scalar)
+                    rows[a] = ssr_small_fit(gram, rhs, yy, **self._scalar)
+            self.coef[:] = rows
             return
         # An axis whose library still has an all-zero column (a goal coordinate of exactly 0 so
         # far) waits: column normalisation would divide by zero (pysindy returns NaN there).
@@ -121,10 +123,19 @@ class StreamingSindy:
 
     def residual_power(self) -> tuple[np.ndarray, np.ndarray]:
         """``sum(e²)`` (D,) (m²) of the current fit over the calm steps and over the jump steps."""
+        calm, jumps = self.residual_power_floats()
+        return np.array(calm), np.array(jumps)
+
+    def residual_power_floats(self) -> tuple[list[float], list[float]]:
+        """:meth:`residual_power` as Python floats: ``max(yy - 2 w·r + wᵀGw, 0)`` of the sums,
+        the two contractions numpy's, the rest elementwise (never -0.0: np.maximum's values)."""
         w = self.coef
-        fit = np.einsum("ap,kap->ka", w, self._res_rhs)
-        quad = np.einsum("ap,kapq,aq->ka", w, self._res_gram, w)
-        calm, jumps = np.maximum(self._res_yy - 2.0 * fit + quad, 0.0)
+        fit = np.einsum("ap,kap->ka", w, self._res_rhs).tolist()
+        quad = np.einsum("ap,kapq,aq->ka", w, self._res_gram, w).tolist()
+        calm, jumps = (
+            [v if v > 0.0 else 0.0 for v in [a - 2.0 * b + c for a, b, c in zip(*rows, strict=True)]]
+            for rows in zip(self._res_yy.tolist(), fit, quad, strict=True)
+        )
         return calm, jumps
 
     def deferred_fields(
