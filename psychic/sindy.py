@@ -46,16 +46,19 @@ _CONST_POWERS = np.zeros((1, 2), dtype=int)  # a constant term: x^0 g^0
 _SNAPSHOT_STRUCTURES: dict[tuple, tuple] = {}  # casadi_structure() of snapshots, per library
 
 
-class _Snapshot(NamedTuple):
-    """What :meth:`SindyOperator.from_coefficients` forms once: the term lists it built, all
-    their coefficients (read-only, the order of ``parameter_vector``) and the structure."""
+_TERM_LISTS = ("drift_", "diffusion_terms_", "jump_rate_terms_", "jump_var_terms_")
 
-    drift: list
-    diffusion: list
-    jump_rate: list
-    jump_var: list
+
+class _Snapshot(NamedTuple):
+    """What :meth:`SindyOperator.from_coefficients` keeps: the library ``powers``, the axes'
+    variable ``names``, every coefficient (read-only, the order of ``parameter_vector``), the
+    structure, and the four term lists once they have been built from them (None before)."""
+
+    powers: np.ndarray
+    names: list
     flat: np.ndarray
-    structure: tuple
+    structure: tuple | None
+    terms: tuple | None = None
 
 
 class SindyOperator(OperatorModel):
@@ -192,33 +195,46 @@ class SindyOperator(OperatorModel):
         ``diffusion``, ``jump_rate``, ``jump_var`` (D,) constants (m²/s, 1/s, m²).
         """
         obj = cls(degree=degree)
-        d, p = len(axes), powers.shape[0]
         names = [(ax, f"g_{ax}") for ax in axes]
-        # Every coefficient in one read-only vector in the order of parameter_vector(), the terms
-        # its views: the snapshot is frozen, so its vector and structure are formed once.
+        # Every coefficient in one read-only vector in the order of parameter_vector(): the
+        # snapshot is frozen, so its vector and structure are formed once, and its term lists
+        # (views of the vector) only when something reads them (a controller needs neither).
         flat = np.concatenate([
             np.asarray(drift, float).reshape(-1), np.maximum(diffusion, cls.var_floor),
             np.asarray(jump_rate, float).reshape(-1), np.asarray(jump_var, float).reshape(-1),
         ])  # fmt: skip
         flat.flags.writeable = False
-        trusted, const = PolynomialTerms.trusted, _CONST_POWERS
-        obj.drift_ = [trusted(powers, flat[k * p : (k + 1) * p], n) for k, n in enumerate(names)]
-        obj.diffusion_terms_, obj.jump_rate_terms_, obj.jump_var_terms_ = (
-            [trusted(const, flat[(p + j) * d + k : (p + j) * d + k + 1], n) for k, n in enumerate(names)]
-            for j in range(3)
-        )
         obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
         obj.axes_ = tuple(axes)
-        obj.n_features_in_ = d
-        key = (powers.tobytes(), powers.shape, d)  # every snapshot of a stream shares its structure
-        structure = _SNAPSHOT_STRUCTURES.get(key)
-        if structure is None:
+        obj.n_features_in_ = len(axes)
+        key = (powers.tobytes(), powers.shape, len(axes))  # every snapshot of a stream shares it
+        obj._snapshot = _Snapshot(powers, names, flat, _SNAPSHOT_STRUCTURES.get(key))
+        if obj._snapshot.structure is None:
             structure = obj._structure()
             if len(_SNAPSHOT_STRUCTURES) < 64:
                 _SNAPSHOT_STRUCTURES[key] = structure
-        obj._snapshot = _Snapshot(obj.drift_, obj.diffusion_terms_, obj.jump_rate_terms_, obj.jump_var_terms_,
-                                  flat, structure)  # fmt: skip
+            obj._snapshot = obj._snapshot._replace(structure=structure)
         return obj
+
+    def __getattr__(self, name: str) -> Any:
+        # Reached only when normal lookup fails: a snapshot's term lists, built on first use.
+        m = self.__dict__.get("_snapshot")
+        if name in _TERM_LISTS and m is not None and m.terms is None:
+            self._build_terms(m)
+            return self.__dict__[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _build_terms(self, m: _Snapshot) -> None:
+        """A snapshot's term lists as views of its coefficient vector (a list set before stays)."""
+        d, p, flat, trusted = len(m.names), m.powers.shape[0], m.flat, PolynomialTerms.trusted
+        drift = [trusted(m.powers, flat[k * p : (k + 1) * p], n) for k, n in enumerate(m.names)]
+        at = [(p + j) * d for j in range(3)]  # where diffusion, jump rate and jump variance start
+        one = _CONST_POWERS
+        const = [[trusted(one, flat[a + k : a + k + 1], n) for k, n in enumerate(m.names)] for a in at]
+        built = (drift, *const)
+        for name, terms in zip(_TERM_LISTS, built, strict=True):
+            self.__dict__.setdefault(name, terms)
+        self.__dict__["_snapshot"] = m._replace(terms=built)
 
     @staticmethod
     def _fit_moment(x, t, y, u, degree, ssr, names) -> PolynomialTerms:
@@ -289,16 +305,14 @@ class SindyOperator(OperatorModel):
 
     def _frozen(self) -> _Snapshot | None:
         """A snapshot's memo (:meth:`from_coefficients`) while it still holds the terms it was
-        built with (a refit replaces them)."""
+        built with: none assigned before they were built, none replaced after (a refit)."""
         m = self.__dict__.get("_snapshot")
-        if (
-            m is not None
-            and m.drift is self.drift_
-            and m.diffusion is self.diffusion_terms_
-            and (m.jump_rate is self.jump_rate_terms_ and m.jump_var is self.jump_var_terms_)
-        ):
-            return m
-        return None
+        if m is None or self.__dict__.get("k2_terms_") is not None:
+            return None
+        state = self.__dict__
+        if m.terms is None:
+            return None if any(n in state for n in _TERM_LISTS) else m
+        return m if all(state.get(n) is t for n, t in zip(_TERM_LISTS, m.terms, strict=True)) else None
 
     def parameter_vector(self) -> np.ndarray:
         """Every coefficient of every term's polynomial (zeros included), per term and axis."""

@@ -240,3 +240,36 @@ def test_snapshot_vector_and_structure_equal_the_terms_and_follow_a_refit(degree
         m.parameter_vector(), np.concatenate([t.coef for _, lists in m._term_lists() for t in lists])
     )
     assert m.casadi_structure() == m._structure()
+
+
+def test_snapshot_terms_are_built_on_first_read_and_survive_copies():
+    """A snapshot answers parameter_vector and casadi_structure without building its terms;
+    reading a term list builds them all (views of the vector); pickled and deep-copied snapshots
+    built or not give the same rollouts; a list assigned before the build wins and the memo
+    gives way."""
+    import copy
+    import pickle
+
+    powers = np.array([[0, 0], [1, 0], [0, 1]])
+    drift = np.array([[0.1, -2.0, 2.0], [0.0, -1.5, 1.5], [0.05, -3.0, 3.0]])
+    s2, lam, jv = np.full(3, 1e-4), np.array([0.2, 0.0, 0.1]), np.full(3, 4e-4)
+    make = lambda: SindyOperator.from_coefficients(powers, drift, s2, lam, jv, axes=("x", "y", "z"), degree=1)  # noqa: E731
+    make()  # the first snapshot of a library forms the structure (from its terms)
+    m = make()
+    assert "drift_" not in vars(m)
+    v = m.parameter_vector()
+    assert m.casadi_structure() == make()._structure() and "drift_" not in vars(m)
+    x0, g = np.array([0.0, 0.1, 0.2]), np.array([0.3, -0.1, 0.1])
+    want = make().rollout(x0, g, 20, 0.05)
+    for other in (pickle.loads(pickle.dumps(m)), copy.deepcopy(m), m):
+        got = other.rollout(x0, g, 20, 0.05)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert "drift_" in vars(m) and np.shares_memory(m.drift_[0].coef, m._snapshot.flat)
+    np.testing.assert_array_equal(m.parameter_vector(), v)
+    early = make()
+    early.drift_ = [t for t in make().drift_]  # assigned before the build: the memo gives way
+    early.drift_[0] = type(early.drift_[0])(powers, [9.0, 0.0, 0.0], ("x", "g_x"))
+    assert early.parameter_vector()[0] == 9.0 and early.drift_[0].coef[0] == 9.0
+    with pytest.raises(AttributeError, match="no attribute 'nothing_'"):
+        make().nothing_  # noqa: B018
