@@ -83,13 +83,14 @@ class SortedWindow:
     have passed through; the streaming jump detector and :class:`SettledScore` use it.
     """
 
-    __slots__ = ("_robust", "order", "size", "srt")
+    __slots__ = ("_hint", "_robust", "order", "size", "srt")
 
     def __init__(self, size: int) -> None:
         self.size = size
         self.order: deque[float] = deque()
         self.srt: list[float] = []
         self._robust: tuple[float, float] | None = None
+        self._hint = 0  # the last MAD's split between the deviation runs: where the next one starts
 
     def __len__(self) -> int:
         return len(self.srt)
@@ -121,7 +122,8 @@ class SortedWindow:
         lo, hi = (n - 1) // 2, n // 2
         med = 0.5 * (srt[lo] + srt[hi])
         split = bisect.bisect_left(srt, med)
-        return med, _MAD * 0.5 * _middle_deviations(srt, split, med, lo, hi > lo)
+        total, self._hint = _middle_deviations(srt, split, med, lo, hi > lo, self._hint)
+        return med, _MAD * 0.5 * total
 
     def tail_count(self, v: float) -> int:
         """Window values at least as extreme as ``v`` on its side (``v`` itself included)."""
@@ -130,16 +132,34 @@ class SortedWindow:
         return min(left, right)
 
 
-def _middle_deviations(srt: list[float], split: int, med: float, k: int, both: bool) -> float:
+def _middle_deviations(
+    srt: list[float], split: int, med: float, k: int, both: bool, hint: int = 0
+) -> tuple[float, int]:
     """The ``k``-th smallest (0-based) of ``|v - med|`` over the sorted ``srt`` plus the
     ``k + 1``-th when ``both``, else plus itself (the sum of the two middle values), where
     ``srt[:split] < med <= srt[split:]``: left deviations ``med - v`` rise leftwards from
     ``split - 1``, right ones ``v - med`` rightwards from ``split`` (each exactly the value
-    ``abs(v - med)`` has: IEEE subtraction is antisymmetric)."""
+    ``abs(v - med)`` has: IEEE subtraction is antisymmetric). Also returns how many of the
+    ``k + 1`` smallest are left deviations; ``hint``, a guess of it (the last window's), narrows
+    the search (the same answer from any guess)."""
     m, n = split, len(srt) - split
     # Take i values from the left run and k + 1 - i from the right: the smallest i whose next
-    # right value does not exceed the left run's i-th.
+    # right value does not exceed the left run's i-th. The test is true below the answer and
+    # false from it on; at the guess and one below, it usually settles the answer at once.
     a, b = max(0, k + 1 - n), min(k + 1, m)
+    i = min(max(hint, a + 1), b)
+    if i > a:
+        j = k + 2 - i  # the test at i - 1
+        if j > 0 and srt[split + j - 1] - med > med - srt[split - i]:
+            a = i
+        else:
+            b = i - 1
+    if a < b:
+        j = k + 1 - a  # the test at a
+        if j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - a]:
+            a += 1
+        else:
+            b = a
     while a < b:
         i = (a + b) // 2
         j = k + 1 - i
@@ -152,11 +172,11 @@ def _middle_deviations(srt: list[float], split: int, med: float, k: int, both: b
     right = srt[split + j - 1] - med if j > 0 else -math.inf
     kth = left if left > right else right
     if not both:
-        return kth + kth
+        return kth + kth, a
     # the next value of the merged runs: the smaller of the next one on either side
     nxt_left = med - srt[split - 1 - a] if a < m else math.inf
     nxt_right = srt[split + j] - med if j < n else math.inf
-    return kth + (nxt_left if nxt_left < nxt_right else nxt_right)
+    return kth + (nxt_left if nxt_left < nxt_right else nxt_right), a
 
 
 class Settled(NamedTuple):

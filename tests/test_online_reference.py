@@ -195,6 +195,21 @@ def test_sorted_window_median_mad_equals_numpy(kind):
         assert w.median_mad() == np_median_mad(list(kept))
 
 
+def test_sorted_window_mad_from_any_guess():
+    """The MAD search starts from the last window's answer: from any other guess (random, or far
+    off after the values shift by a thousand spreads) it selects np.partition's values."""
+    rng = np.random.default_rng(4)
+    shifted = [rng.normal(size=300), 1e3 + rng.normal(size=300), np.round(rng.normal(size=200))]
+    values = np.concatenate(shifted)
+    w, kept = SortedWindow(120), deque(maxlen=120)
+    for i, v in enumerate(values.tolist()):
+        w.push(v)
+        kept.append(v)
+        if i % 3:
+            w._hint = int(rng.integers(-5, 130))
+        assert w.median_mad() == np_median_mad(list(kept))
+
+
 def test_deferred_fields_hold_the_values_of_their_update(sim):
     """km, model and prediction are computed when first read: read at once after each update
     or only after the whole stream (refits in between), or after a pickle round trip of an
