@@ -102,8 +102,9 @@ def goal_step(
         [s_set * (a - b), s_move * v, leap * v, p] for a, b, v, p in zip(xl, gl, vl, pull, strict=True)
     ]  # goal_features, row by row
     rate = (np.array(rows) @ xi).tolist()
-    k = xi[0] * s_set + (xi[3] * (1.0 - s_set) if goals is not None else 0.0)
-    phi = -np.expm1(-k * dt) / k if k * dt > 1e-12 else dt
+    xi0, xi3 = float(xi[0]), float(xi[3])
+    k = xi0 * s_set + (xi3 * (1.0 - s_set) if goals is not None else 0.0)
+    phi = -np.expm1(-k * dt) / k if k * dt > 1e-12 else dt  # numpy's expm1, as the reference
     out = [a + phi * r for a, r in zip(gl, rate, strict=True)]
     ahead = [o - a for o, a in zip(out, xl, strict=True)]
     arr = np.array(ahead)

@@ -146,9 +146,9 @@ class StreamingJumpTest:
                 continue
             med, mad = w.median_mad()
             z[a] = za = (u - med) / max(mad, 1e-12 * (abs(med) + 1.0), 1e-300)
-            expected = (self._n_jumps[a] + prior) / span * dt * n
-            in_budget = 2 * w.tail_count(u) - 1 <= jump_budget(expected, self.budget_z)
-            jump[a] = in_budget and abs(za) > self.threshold
+            if abs(za) > self.threshold:  # an outlier: is its rank within the window's jump budget?
+                expected = (self._n_jumps[a] + prior) / span * dt * n
+                jump[a] = 2 * w.tail_count(u) - 1 <= jump_budget(expected, self.budget_z)
         sync = False
         if dim >= 2:
             sync = all(jump) or (

@@ -11,6 +11,8 @@ from .kramers_moyal import KMSummary
 
 __all__ = ["StreamingKM", "km_summary", "noise_terms"]
 
+_EVEN_POWERS = np.array([[4.0], [6.0]])  # numpy's pow, as d**4 and d**6 call it
+
 
 class StreamingKM:
     """Causal windowed raw moments ``M1, M2, M4, M6`` of the increments over the last ``window_s``
@@ -25,7 +27,10 @@ class StreamingKM:
 
     def update(self, t: float, d: np.ndarray, dt: float) -> None:
         """Add the step ending at ``t`` (s) with increment ``d`` (D,) (m) over ``dt`` seconds."""
-        powers = np.array([d, d * d, d**4, d**6])  # d * d is numpy's d**2
+        powers = np.empty((4, d.shape[0]))  # d, d * d (numpy's d**2), d**4, d**6
+        powers[0] = d
+        np.multiply(d, d, out=powers[1])
+        np.power(d, _EVEN_POWERS, out=powers[2:])
         self._steps.append((t, powers, dt))
         self._sum += powers
         self._time += dt
@@ -69,11 +74,12 @@ def noise_terms(
     steps less one step's diffusion. lambda: jumps per second. Per axis in Python floats
     (numpy's operations, a fraction of its overhead).
     """
-    mean_dt = elapsed / max(n_steps, 1)
-    s2 = [c / max(ct, 1e-300) for c, ct in zip(calm, calm_time, strict=True)]
-    jv = [
-        max(j / max(nj, 1.0) - v * mean_dt, 0.0) if nj > 0 else 0.0
-        for j, nj, v in zip(jumps, n_jumps, s2, strict=True)
-    ]
-    lam = [nj / max(elapsed, 1e-300) for nj in n_jumps]
-    return np.array(s2), np.array(jv), np.array(lam)
+    mean_dt, span = elapsed / max(n_steps, 1), max(elapsed, 1e-300)
+    s2, jv, lam = [], [], []
+    for c, j, nj, ct in zip(calm, jumps, n_jumps, calm_time, strict=True):
+        v = c / max(ct, 1e-300)
+        s2.append(v)
+        jv.append(max(j / max(nj, 1.0) - v * mean_dt, 0.0) if nj > 0 else 0.0)
+        lam.append(nj / span)
+    out = np.array([s2, jv, lam])
+    return out[0], out[1], out[2]

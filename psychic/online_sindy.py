@@ -132,11 +132,14 @@ class StreamingSindy:
         w = self.coef
         fit = np.einsum("ap,kap->ka", w, self._res_rhs).tolist()
         quad = np.einsum("ap,kapq,aq->ka", w, self._res_gram, w).tolist()
-        calm, jumps = (
-            [v if v > 0.0 else 0.0 for v in [a - 2.0 * b + c for a, b, c in zip(*rows, strict=True)]]
-            for rows in zip(self._res_yy.tolist(), fit, quad, strict=True)
-        )
-        return calm, jumps
+        out = []
+        for yy, fk, qk in zip(self._res_yy.tolist(), fit, quad, strict=True):
+            row = []
+            for a, b, c in zip(yy, fk, qk, strict=True):
+                v = a - 2.0 * b + c
+                row.append(v if v > 0.0 else 0.0)
+            out.append(row)
+        return out[0], out[1]
 
     def deferred_fields(
         self, theta: np.ndarray, x: np.ndarray, noise: tuple[np.ndarray, ...], horizon: float
