@@ -67,6 +67,7 @@ _MIN_NOISE = 5  # ... and before their median is the noise (until then the floor
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _LOG_NEAR, _LOG_FAST = math.log1p(-_TAIL), math.log(_TAIL)
 _LOG2 = 0.693147180559945309417232121458176568  # numpy's NPY_LOGE2
+_LOG_HALF = math.log(0.5)
 
 
 def _log_ndtr_diff(hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
@@ -295,8 +296,9 @@ class GoalBelief:
         total = sum_like_numpy(np.exp(np.array([lp - top for lp in logp])).tolist())
         norm = top + math.log(total)
         self._logp = logp = [lp - norm for lp in logp]
-        best = max(range(k), key=logp.__getitem__)  # the first largest, as np.argmax
-        if best != self.index and logp[best] > math.log(0.5):
+        top = max(logp)
+        best = logp.index(top)  # the first largest, as np.argmax
+        if best != self.index and top > _LOG_HALF:
             self.index = best
         return self._reading(velocity, vv)
 

@@ -46,6 +46,7 @@ class StreamingSindy:
         self._res_gram = np.zeros((2, d, p, p))
         self._res_rhs = np.zeros((2, d, p))
         self._res_yy = np.zeros((2, d))
+        self._calm_sums = (self._res_gram[0], self._res_rhs[0], self._res_yy[0])  # views of [0]
         self.coef = np.zeros((d, p))
         # Small libraries with the default selection rule: the scalar SSR per axis straight from
         # the sums as Python floats (what ssr_normal_many runs for them, without its array work).
@@ -86,9 +87,10 @@ class StreamingSindy:
         w = dt * dt
         if True not in jump.tolist():  # the jump sums would gain exact zeros: left as they are
             wy = w * y
-            self._res_gram[0] += w * outer
-            self._res_rhs[0] += wy[:, None] * theta
-            self._res_yy[0] += wy * y
+            gram, rhs, yy = self._calm_sums
+            gram += w * outer
+            rhs += wy[:, None] * theta
+            yy += wy * y
             return
         w2 = np.where(np.stack([~jump, jump]), w, 0.0)  # (2, D)
         wy = w2 * y
@@ -104,9 +106,10 @@ class StreamingSindy:
         if self._scalar is not None:
             sums = zip(self._gram.tolist(), self._rhs.tolist(), self._yy.tolist(), strict=True)
             rows = self.coef.tolist()
+            opts = self._scalar
             for a, (gram, rhs, yy) in enumerate(sums):
-                if all(gram[i][i] > 0 for i in range(p)):  # an all-zero column waits, as below
-                    rows[a] = ssr_small_fit(gram, rhs, yy, **self._scalar)
+                if all([gram[i][i] > 0 for i in range(p)]):  # an all-zero column waits, as below
+                    rows[a] = ssr_small_fit(gram, rhs, yy, **opts)
             self.coef[:] = rows
             return
         # An axis whose library still has an all-zero column (a goal coordinate of exactly 0 so
