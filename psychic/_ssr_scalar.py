@@ -224,12 +224,13 @@ def ssr_small3(
     c0, c1, c2, _ = full
     if c0 == 0.0 or c1 == 0.0 or c2 == 0.0:
         return None
-    e0 = max(
+    # the residuals as err's (its max(val, 0.0) written out: Python's max keeps val unless 0.0 > val)
+    e0 = (
         yy - 2.0 * c0 * r0 + c0 * g00 * c0 + c0 * g01 * c1 + c0 * g02 * c2
         - 2.0 * c1 * r1 + c1 * g10 * c0 + c1 * g11 * c1 + c1 * g12 * c2
-        - 2.0 * c2 * r2 + c2 * g20 * c0 + c2 * g21 * c1 + c2 * g22 * c2,
-        0.0,
+        - 2.0 * c2 * r2 + c2 * g20 * c0 + c2 * g21 * c1 + c2 * g22 * c2
     )  # fmt: skip
+    e0 = 0.0 if 0.0 > e0 else e0
     # first elimination: the smallest |c| (the first on ties, as min), then the pair's ridge fit
     a0, a1, a2 = abs(c0), abs(c1), abs(c2)
     drop = 1 if a1 < a0 else 0
@@ -243,18 +244,19 @@ def ssr_small3(
     if ci == 0.0 or cj == 0.0:
         return None
     gi, gj = g[i], g[j]
-    e1 = max(
+    e1 = (
         yy - 2.0 * ci * r[i] + ci * gi[i] * ci + ci * gi[j] * cj - 2.0 * cj * r[j] + cj * gj[i] * ci
-        + cj * gj[j] * cj,
-        0.0,
+        + cj * gj[j] * cj
     )  # fmt: skip
+    e1 = 0.0 if 0.0 > e1 else e1
     # second elimination: one term left, and the loop stops
     k = i if abs(cj) < abs(ci) else j
     single = _chol1(g[k][k] + alpha, r[k])
     if single is None or single[0] == 0.0:
         return None
     ck = single[0]
-    e2 = max(yy - 2.0 * ck * r[k] + ck * g[k][k] * ck, 0.0)
+    e2 = yy - 2.0 * ck * r[k] + ck * g[k][k] * ck
+    e2 = 0.0 if 0.0 > e2 else e2
     last = [0.0, 0.0, 0.0]
     last[k] = ck
     second = [0.0, 0.0, 0.0]

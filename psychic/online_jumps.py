@@ -141,11 +141,13 @@ class StreamingJumpTest:
         for a, w in enumerate(self._windows):
             u = e[a] / root_dt
             w.push(u)
-            n = len(w)
+            n = len(w.srt)
             if n < self.min_window_steps:
                 continue
             med, mad = w.median_mad()
-            z[a] = za = (u - med) / max(mad, 1e-12 * (abs(med) + 1.0), 1e-300)
+            low = 1e-12 * (abs(med) + 1.0)  # max(mad, low, 1e-300) written out, as Python's max
+            mad = low if low > mad else mad
+            z[a] = za = (u - med) / (1e-300 if 1e-300 > mad else mad)
             if abs(za) > self.threshold:  # an outlier: is its rank within the window's jump budget?
                 expected = (self._n_jumps[a] + prior) / span * dt * n
                 jump[a] = 2 * w.tail_count(u) - 1 <= jump_budget(expected, self.budget_z)

@@ -218,10 +218,15 @@ class SettledScore:
         self._last: tuple[float, list[float]] | None = None
 
     def _mad(self, store: SortedWindow, fallback: float) -> float:
-        if len(store) < 5:
-            return max(self.mad_floor * max(fallback, 1e-12), 1e-12)
+        # max(mad, mad_floor * max(med, 1e-12), 1e-12) written out (Python's max: a later value
+        # replaces the current one only when it is larger), as _robust
+        if len(store.srt) < 5:
+            low = self.mad_floor * (1e-12 if 1e-12 > fallback else fallback)
+            return 1e-12 if 1e-12 > low else low
         med, mad = store.median_mad()
-        return max(mad, self.mad_floor * max(med, 1e-12), 1e-12)
+        low = self.mad_floor * (1e-12 if 1e-12 > med else med)
+        mad = low if low > mad else mad
+        return 1e-12 if 1e-12 > mad else mad
 
     def update(self, t: float, x: np.ndarray) -> Settled:
         """Add the hand position ``x`` (D,) (m) at time ``t`` (s), after the previous sample."""
@@ -244,7 +249,7 @@ class SettledScore:
         self._sum, self._sum2 = s1, s2
         n = len(self._steps)
         mean = [a / n for a in s1]
-        var = [max(b / n - m * m, 0.0) for b, m in zip(s2, mean, strict=True)]
+        var = [0.0 if 0.0 > (q := b / n - m * m) else q for b, m in zip(s2, mean, strict=True)]  # max(q, 0.0)
         r, r_axes = _snr_scalar(mean, var)
         root_n = math.sqrt(n)
         null95 = self._null_d / root_n
