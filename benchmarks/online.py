@@ -15,7 +15,9 @@ refit alone against our whole update and against our drift part alone, and a ref
 whole offline pipeline at every sample. Timed at
 ``refit_samples`` consecutive samples ending at T = ``refit_at`` (1000 by default), so it is the
 cost at T ~ 1000; ours is the median of the same samples of our T = ``refit_at`` stream, and the
-ratio refit / ours is printed (target >= 50).
+ratio refit / ours is printed (target >= 50). Last, the update's Python-float fast paths (the
+degree-1 SSR, the goal likelihood, the eq-13 step) beside the references they are tested
+against, timed on the same stream state.
 
     python benchmarks/online.py [--smoke]
 """
@@ -102,6 +104,66 @@ def sindy_step_times(traj, goal: np.ndarray, samples: range) -> np.ndarray:
         ssr_normal_many(gram, rhs, yy, n + 1, **SSR)
         out[j] = time.perf_counter() - t0
     return out
+
+
+def per_call_us(fn, repeat: int) -> float:
+    """Median time (us) of ``fn()`` over ``repeat`` calls."""
+    times = np.empty(repeat)
+    for i in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times[i] = time.perf_counter() - t0
+    return float(np.median(times)) * 1e6
+
+
+def fast_paths(traj, n: int, repeat: int) -> list[tuple[str, float, float]]:
+    """The update's Python-float fast paths against their references, each on the state of a
+    det/SINDy stream after ``n`` samples: (what, ours us, reference us). The general scalar SSR,
+    log_evidence and goal_step_reference give the same bits (tested); numpy's ssr_normal agrees
+    to rounding."""
+    from psychic._ssr import ssr_normal
+    from psychic._ssr_scalar import ssr_small, ssr_small_fit
+    from psychic.goal_belief import log_evidence, log_evidence_floats
+    from psychic.goal_motion import goal_step, goal_step_reference
+
+    oi = OnlineInference(DT, traj.goals, "det")
+    for t, x in zip(traj.t[:n], traj.x[:n], strict=True):
+        belief = oi.update(t, x)
+    sd = oi._sindy  # the stream's normal equations
+    gram, rhs, yy = sd._gram, sd._rhs, sd._yy
+    lists = [(gram[a].tolist(), rhs[a].tolist(), float(yy[a])) for a in range(traj.n_axes)]
+    opts = {"alpha": SSR["alpha"], "max_iter": 20, "alias": True, "unbias": True}
+
+    def ours_ssr():
+        for g, r, y in lists:
+            ssr_small_fit(g, r, y, **opts)
+
+    def scalar_ssr():
+        for a in range(traj.n_axes):
+            ssr_small(gram[a], rhs[a], float(yy[a]), SSR["alpha"], 20, True, True, True)
+
+    def numpy_ssr():
+        for a in range(traj.n_axes):
+            ssr_normal(gram[a], rhs[a], float(yy[a]), n, **SSR)
+
+    x, v = traj.x[n - 1], belief.velocity
+    vv, s = float(v @ v), 0.06
+    speed = float(np.sqrt(v @ v))
+    v_dir = v / speed if speed > 0 else np.zeros_like(v)
+    step = (oi._g, x, v_dir, 0.4, 0.0, traj.goals, oi.xi, oi.proximity, DT, 0.2, None)
+    ssr_us = per_call_us(ours_ssr, repeat)
+    return [
+        ("SSR of every axis (written out / the general scalar path, same bits)", ssr_us,
+         per_call_us(scalar_ssr, repeat)),
+        ("SSR of every axis (written out / numpy's ssr_normal, to rounding)", ssr_us,
+         per_call_us(numpy_ssr, repeat)),
+        ("goal likelihood (log_evidence_floats / log_evidence, same bits)",
+         per_call_us(lambda: log_evidence_floats(x, v, vv, s, traj.goals, 4.0), repeat),
+         per_call_us(lambda: log_evidence(x, v, s, traj.goals, 4.0), repeat)),
+        ("eq 13 step (goal_step / goal_step_reference, same bits)",
+         per_call_us(lambda: goal_step(*step), repeat),
+         per_call_us(lambda: goal_step_reference(*step), repeat)),
+    ]  # fmt: skip
 
 
 def pipeline_times(traj, samples: range) -> np.ndarray:
@@ -195,6 +257,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
         f"{drift_only:.1f}x our whole update and {like:.1f}x our drift part (normal equations + SSR, "
         f"{part * 1e6:.1f} us)"
     )
+    print(f"the update's fast paths beside their references, on the stream's state at T={refit_at}:")
+    for what, ours_us, ref_us in fast_paths(traj, refit_at, 200 if args.smoke else 2000):
+        print(f"  {what}: {ours_us:.1f} us vs {ref_us:.1f} us, {ref_us / ours_us:.1f}x")
     full_samples = range(refit_at - (2 if args.smoke else 5), refit_at)
     full = float(np.median(pipeline_times(traj, full_samples)))
     ours = float(np.median(ours_times[full_samples.start : full_samples.stop]))
