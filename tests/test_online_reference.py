@@ -266,6 +266,23 @@ def test_residual_power_equals_the_sum_over_the_steps(sim):
     np.testing.assert_allclose(jumped, np.where(jump, e2, 0.0).sum(axis=0), rtol=1e-9)
 
 
+def test_residual_power_floats_are_the_numpy_expression(sim):
+    """The residual power's elementwise tail in Python floats against the numpy expression
+    max(yy - 2 w·r + wᵀGw, 0) on the same sums, after every update of a stream with jumps: the
+    same bits."""
+    traj = sim("change-of-mind", 5, duration=20.0).trajectory
+    oi = OnlineInference(DT, traj.goals, "det")
+    for t, x in zip(traj.t, traj.x, strict=True):
+        oi.update(t, x)
+        sd = oi._sindy
+        w = sd.coef
+        fit = np.einsum("ap,kap->ka", w, sd._res_rhs)
+        quad = np.einsum("ap,kapq,aq->ka", w, sd._res_gram, w)
+        ref = np.maximum(sd._res_yy - 2.0 * fit + quad, 0.0)
+        assert np.array(sd.residual_power_floats()).tobytes() == ref.tobytes()
+    assert oi._jumps.n_jumps.sum() > 0
+
+
 def test_degree1_snapshots_take_one_exact_propagation_step(sim):
     """A degree-1 snapshot's drift is linear in x: its propagated transition is one exponential
     step (linear_drift), the 40-substep integration's moments to rounding; degree 2 keeps 40."""
