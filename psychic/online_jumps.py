@@ -75,8 +75,9 @@ class StreamingJumpTest:
         d = self.n_axes
         self._windows = [SortedWindow(self.window_steps) for _ in range(d)]
         # Per-axis state in Python floats (each operation the IEEE one numpy would do; at D = 3
-        # numpy's per-call overhead is most of the cost). Velocities (m/s) of recent steps:
-        self._recent: deque[list[float]] = deque(maxlen=self.detrend_steps)
+        # numpy's per-call overhead is most of the cost). Velocities (m/s) of recent steps, a
+        # column per axis:
+        self._recent = [deque(maxlen=self.detrend_steps) for _ in range(d)]
         # the last step's flags, residual signs and velocity, when it flagged any axis
         self._flagged: tuple[list[bool], list[float], list[float]] | None = None
         self._n_jumps = [0.0] * d
@@ -102,11 +103,11 @@ class StreamingJumpTest:
         ds = d.tolist()
         vel = [a / dt for a in ds]
         recent = self._recent
-        if len(recent) >= 3 and self.n_axes == 1:  # numpy sums one column pairwise from 8 rows
-            local = np.mean(recent, axis=0).tolist()
-        elif len(recent) >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
-            n = len(recent)
-            local = [sum_sequential(column) / n for column in zip(*recent, strict=True)]
+        n = len(recent[0])
+        if n >= 3 and self.n_axes == 1:  # numpy sums one column pairwise from 8 rows
+            local = np.mean([[v] for v in recent[0]], axis=0).tolist()
+        elif n >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
+            local = [sum_sequential(column) / n for column in recent]
         else:
             local = [0.0] * self.n_axes
         e = [a - m * dt for a, m in zip(ds, local, strict=True)]
@@ -119,13 +120,16 @@ class StreamingJumpTest:
                 for f, j, v, s, o in zip(flagged, jump, z, sign, old_sign, strict=True)
             ]
             if any(kink):  # a drift change, not two jumps: the local drift restarts from both steps
-                restart = [0.5 * (a + b) for a, b in zip(velocity, vel, strict=True)]
-                for k, row in enumerate(recent):
-                    recent[k] = [r if c else v for c, r, v in zip(kink, restart, row, strict=True)]
+                for column, c, a, b in zip(recent, kink, velocity, vel, strict=True):
+                    if c:  # every kept step of the axis replaced
+                        kept = len(column)
+                        column.clear()
+                        column.extend([0.5 * (a + b)] * kept)
                 jump = [j and not c for j, c in zip(jump, kink, strict=True)]
                 sync = sync and all(jump)
         self._flagged = (jump, sign, vel) if any(jump) else None
-        recent.append([m if j else v for j, m, v in zip(jump, local, vel, strict=True)])
+        for column, j, m, v in zip(recent, jump, local, vel, strict=True):
+            column.append(m if j else v)
         self.elapsed += dt
         self._calm_time = [c if j else c + dt for c, j in zip(self._calm_time, jump, strict=True)]
         self._n_jumps = [n + 1.0 if j else n for n, j in zip(self._n_jumps, jump, strict=True)]

@@ -19,7 +19,7 @@ import numpy as np
 
 from ._ssr import NormalEquations, polynomial_features, ssr_normal
 from ._ssr_batch import ssr_normal_many
-from ._ssr_scalar import SMALL_P, ssr_small_fit
+from ._ssr_scalar import SMALL_P, ssr_small3, ssr_small_fit
 from .sindy import SindyOperator
 from .trajectory import default_axes
 
@@ -107,9 +107,12 @@ class StreamingSindy:
             sums = zip(self._gram.tolist(), self._rhs.tolist(), self._yy.tolist(), strict=True)
             rows = self.coef.tolist()
             opts = self._scalar
+            three = (opts["alpha"], opts["max_iter"], opts["alias"], opts["unbias"]) if p == 3 else None
             for a, (gram, rhs, yy) in enumerate(sums):
                 if all([gram[i][i] > 0 for i in range(p)]):  # an all-zero column waits, as below
-                    rows[a] = ssr_small_fit(gram, rhs, yy, **opts)
+                    # ssr_small_fit, its three-term path called directly
+                    row = None if three is None else ssr_small3(gram, rhs, yy, *three)
+                    rows[a] = ssr_small_fit(gram, rhs, yy, **opts) if row is None else row
             self.coef[:] = rows
             return
         # An axis whose library still has an all-zero column (a goal coordinate of exactly 0 so

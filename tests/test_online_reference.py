@@ -178,6 +178,22 @@ def test_jump_test_equals_the_numpy_rule(record):
     assert fast.elapsed == ref.elapsed
 
 
+def test_jump_test_restarts_a_partly_filled_drift_window(sim):
+    """A long detrend window (60 steps) and jumps flagged from the 5th residual on: drift
+    restarts happen before the window is full, and the kept steps are replaced, not added to."""
+    kw = {**JUMP_KW, "detrend_steps": 60, "min_window_steps": 5}
+    traj = sim("change-of-mind", 19, duration=40.0).trajectory
+    fast, ref = StreamingJumpTest(3, **kw), NumpyJumps(3, **kw)
+    early = 0
+    for dt, d in zip(np.diff(traj.t), np.diff(traj.x, axis=0), strict=True):
+        partial, flagged = len(ref.recent) < 60, ref.flagged is not None
+        e, jump, sync = fast.update(d, float(dt))
+        e_r, jump_r, sync_r = ref.update(d, float(dt))
+        assert np.array_equal(e, e_r) and np.array_equal(jump, jump_r) and sync == sync_r
+        early += partial and flagged
+    assert early >= 3
+
+
 @pytest.mark.parametrize("kind", ["normal", "ties", "rounded"])
 def test_sorted_window_median_mad_equals_numpy(kind):
     """Bisection over the two sorted runs of deviations picks np.partition's values, also with
