@@ -197,7 +197,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
         for k, store in enumerate(settle._calm_axes):
             note(f"settle_calm{k}", len(store))
         note("km", len(oi._km._steps))
-        note("recent", len(oi._jumps._recent))
+        note("recent", max(len(column) for column in oi._jumps._recent))  # one per axis
         note("evidence", len(oi._core._steps))
         for k, store in enumerate(oi._core._noise):
             note(f"noise{k}", len(store))
@@ -210,7 +210,7 @@ def test_state_is_bounded_over_5000_samples(sim, monkeypatch):
     assert worst["recent"] == oi.detrend_steps
     assert worst["evidence"] <= evidence_max, worst  # measured 5
     assert all(worst[f"noise{k}"] == oi._core.history for k in range(d))  # 200, full and no more
-    assert oi._jumps._recent.maxlen == oi.detrend_steps
+    assert all(column.maxlen == oi.detrend_steps for column in oi._jumps._recent)
     # Nothing else grows between samples 2500 and 5000 (lengths of every array and container).
     assert snapshots[2500] == snapshots[traj.n_samples - 1]
     assert max(pushes) <= 3 * d + 1
