@@ -9,6 +9,7 @@ tests compare the two.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import casadi as ca
@@ -27,6 +28,38 @@ def _intersect(lo: Any, hi: Any, lo2: Any, hi2: Any) -> tuple[Any, Any]:
     return new_lo, new_hi
 
 
+def _clip_function(config: MPCConfig) -> Any:
+    """The compiled clip for ``config``: built once per configuration (the function is
+    immutable; each :class:`CompiledClip` evaluates it in its own buffer)."""
+    try:
+        return _cached_clip_function(config)
+    except TypeError:  # a config that cannot be hashed: built for it alone
+        return _build_clip_function(config)
+
+
+def _build_clip_function(config: MPCConfig) -> Any:
+    d = config.n_axes
+    dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_jerk * config.dt
+    k = 2.0 / dt**2
+    lo_box, hi_box = config.workspace
+    u, p, v, w = (ca.SX.sym(n, d) for n in ("u", "p", "v", "u_prev"))
+    out = []
+    for i in range(d):
+        lo, hi = ca.SX(-a), ca.SX(a)
+        reach = p[i] + v[i] * dt
+        for lo2, hi2 in (
+            ((-vmax - v[i]) / dt, (vmax - v[i]) / dt),
+            ((lo_box[i] - reach) * k, (hi_box[i] - reach) * k),
+            (w[i] - j, w[i] + j),
+        ):
+            lo, hi = _intersect(lo, hi, lo2, hi2)
+        out.append(ca.fmin(ca.fmax(u[i], lo), hi))
+    return ca.Function("clip_command", [u, p, v, w], [ca.vertcat(*out)])
+
+
+_cached_clip_function = functools.lru_cache(maxsize=32)(_build_clip_function)
+
+
 class CompiledClip:
     """``clip(u, p, v, u_prev) -> u`` (D,) within the limits of ``config``, as ``clip_command``.
 
@@ -35,25 +68,9 @@ class CompiledClip:
 
     def __init__(self, config: MPCConfig) -> None:
         d = config.n_axes
-        dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_jerk * config.dt
-        k = 2.0 / dt**2
-        lo_box, hi_box = config.workspace
-        u, p, v, w = (ca.SX.sym(n, d) for n in ("u", "p", "v", "u_prev"))
-        out = []
-        for i in range(d):
-            lo, hi = ca.SX(-a), ca.SX(a)
-            reach = p[i] + v[i] * dt
-            for lo2, hi2 in (
-                ((-vmax - v[i]) / dt, (vmax - v[i]) / dt),
-                ((lo_box[i] - reach) * k, (hi_box[i] - reach) * k),
-                (w[i] - j, w[i] + j),
-            ):
-                lo, hi = _intersect(lo, hi, lo2, hi2)
-            out.append(ca.fmin(ca.fmax(u[i], lo), hi))
-        f = ca.Function("clip_command", [u, p, v, w], [ca.vertcat(*out)])
         self._in = [np.zeros(d) for _ in range(4)]
         self._out = np.zeros(d)
-        self._buffer, self._eval = f.buffer()
+        self._buffer, self._eval = _clip_function(config).buffer()
         for i, arr in enumerate(self._in):
             self._buffer.set_arg(i, memoryview(arr))
         self._buffer.set_res(0, memoryview(self._out))
