@@ -304,7 +304,7 @@ class _Buffers:
         }  # fmt: skip
         # Beliefs' raw KM moments (n, 4, 3); their eq 8-9 terms are computed in one go by finish.
         self.km_moments = np.full((n, 4, 3), np.nan)
-        self.km_empty = np.zeros(n, bool)  # a belief before the first step: km all zeros
+        self.km_given: dict[int, Any] = {}  # a belief without raw moments: its own km, per step
         self.stage = np.zeros((n, len(_STAGES)))
         self.events: list[tuple[int, str]] = []
         self.models: dict[int, Any] = {}
@@ -322,8 +322,8 @@ class _Buffers:
             a["goal_weights"][k], a["belief_jump"][k] = belief.goal_weights, belief.jump
             a["belief_sync"][k], a["settled"][k] = belief.synchronous, belief.settled
             a["dynamic_goal"][k] = belief.dynamic_goal
-            if belief.km_moments is None:
-                self.km_empty[k] = True
+            if belief.km_moments is None:  # before the online stream's first step, or built by hand
+                self.km_given[k] = belief.km
             else:
                 self.km_moments[k] = belief.km_moments
         if cmd is not None:
@@ -357,8 +357,10 @@ class _Buffers:
         if have.any():
             for f, v in zip(_KM_FIELDS, km_summary(moments[have], 3), strict=True):
                 out[f][have] = v
-        for f in _KM_FIELDS:
-            out[f][self.km_empty[:n]] = 0.0
+        for k, km in self.km_given.items():
+            if k < n:
+                for f in _KM_FIELDS:
+                    out[f][k] = getattr(km, f)
         return out
 
 

@@ -201,3 +201,29 @@ def test_recorded_beliefs_are_the_inference_on_the_hand_track():
         np.testing.assert_array_equal(rec.goal_weights[k], b.goal_weights)
         for f, values in rec.km.items():
             np.testing.assert_array_equal(values[k], getattr(b.km, f), err_msg=f)
+
+
+def test_a_belief_without_raw_moments_is_recorded_with_its_own_km(monkeypatch):
+    """Beliefs that carry ``km`` but not ``km_moments`` (built by hand, or another inference)
+    are recorded with their own KM terms, not zeros."""
+    import psychic.sim.episode as episode_module
+
+    real = episode_module.OnlineInference.update
+    seen = []
+
+    def without_moments(self, t, x):
+        b = real(self, t, x)
+        b = dataclasses.replace(b, km_moments=None)
+        seen.append(b)
+        return b
+
+    monkeypatch.setattr(episode_module.OnlineInference, "update", without_moments)
+    ep = run_episode(make_scene("single-goal"), SimulatedOperator(), "direct", seed=3, max_duration=3.0)
+    rec, which = ep.record, np.cumsum(ep.record.fresh) - 1
+    checked = 0
+    for k in range(rec.n_steps):
+        if which[k] >= 0:
+            for f, values in rec.km.items():
+                np.testing.assert_array_equal(values[k], getattr(seen[which[k]].km, f), err_msg=f)
+            checked += bool(np.any(seen[which[k]].km.m2 != 0))
+    assert checked > 20  # non-zero KM terms were recorded as they are
