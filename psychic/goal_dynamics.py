@@ -17,7 +17,9 @@ import numpy as np
 
 from ._validation import as_array
 from .exceptions import InsufficientDataError, ValidationError
+from .goal_motion import PROXIMITY
 from .goals import DEFAULT_XI, goal_features, goal_inputs, integrate_goal
+from .settle import SETTLE_WINDOW_S
 from .trajectory import check_trajectory
 
 __all__ = ["GoalDynamicsFit", "fit_goal_dynamics"]
@@ -47,8 +49,8 @@ def fit_goal_dynamics(
     train: Any,
     test: Any = None,
     *,
-    window_s: float = 0.5,
-    proximity: float = 0.1,
+    window_s: float = SETTLE_WINDOW_S,
+    proximity: float = PROXIMITY,
     n_iter: int = 3,
     ssr: dict[str, Any] | None = None,
 ) -> GoalDynamicsFit:

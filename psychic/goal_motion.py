@@ -25,7 +25,10 @@ import numpy as np
 
 from .settle import sum_like_numpy
 
-__all__ = ["goal_features", "goal_step", "goal_step_reference", "goal_weights"]
+__all__ = ["PROXIMITY", "goal_features", "goal_step", "goal_step_reference", "goal_weights"]
+
+#: The length scale (m) of eq 13's proximity weights, the default of every goal tracker.
+PROXIMITY = 0.1
 
 
 def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarray:

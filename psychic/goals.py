@@ -44,13 +44,14 @@ from ._validation import as_array, as_choice, as_positive, check_fitted
 from .exceptions import ValidationError
 from .goal_belief import BELIEF_DEFAULTS, BeliefTrack, belief_track
 from .goal_discovery import discover_goals
-from .goal_motion import goal_features, goal_step, goal_weights
-from .settle import settledness
+from .goal_motion import PROXIMITY, goal_features, goal_step, goal_weights
+from .settle import SETTLE_WINDOW_S, settledness
 from .trajectory import Trajectory, check_trajectory, nearest_goal_index
 
 __all__ = [
     "DEFAULT_XI",
     "GOAL_MODES",
+    "MATCH_RADIUS",
     "GoalInputs",
     "GoalTracker",
     "belief_params",
@@ -66,6 +67,8 @@ __all__ = [
 
 GOAL_MODES = ("nn", "det", "disc")
 DEFAULT_XI = (8.0, 8.0, 8.0, 8.0)  # equal weights; the common value chosen on validation seeds (README)
+#: How near a known goal (m) the dynamic goal is labelled with it (goal-det), the default everywhere.
+MATCH_RADIUS = 0.05
 
 
 def check_xi(xi: Any) -> np.ndarray:
@@ -161,9 +164,9 @@ class GoalTracker(Estimator):
         mode: str = "det",
         *,
         xi: Any = DEFAULT_XI,
-        window_s: float = 0.5,
-        proximity: float = 0.1,
-        match_radius: float = 0.05,
+        window_s: float = SETTLE_WINDOW_S,
+        proximity: float = PROXIMITY,
+        match_radius: float = MATCH_RADIUS,
         min_dwell_s: float = 0.4,
         theta: float = BELIEF_DEFAULTS.theta,
         hazard: float = BELIEF_DEFAULTS.hazard,

@@ -50,9 +50,11 @@ from ._validation import (
 from .belief import Belief
 from .exceptions import ValidationError
 from .goal_belief import BELIEF_DEFAULTS, GoalBelief
+from .goal_motion import PROXIMITY
 from .goals import (
     DEFAULT_XI,
     GOAL_MODES,
+    MATCH_RADIUS,
     belief_params,
     check_workspace,
     check_xi,
@@ -66,7 +68,7 @@ from .online_km import StreamingKM, km_summary, noise_terms
 from .online_nll import StreamingNLL
 from .online_sindy import StreamingSindy
 from .operator import OperatorModel
-from .settle import SettledScore
+from .settle import SETTLE_WINDOW_S, SettledScore
 
 __all__ = ["Belief", "OnlineInference"]
 
@@ -129,9 +131,9 @@ class OnlineInference:
         model: str = "sindy",
         degree: int = 1,
         xi: Any = DEFAULT_XI,
-        window_s: float = 0.5,
-        proximity: float = 0.1,
-        match_radius: float = 0.05,
+        window_s: float = SETTLE_WINDOW_S,
+        proximity: float = PROXIMITY,
+        match_radius: float = MATCH_RADIUS,
         theta: float = BELIEF_DEFAULTS.theta,
         hazard: float = BELIEF_DEFAULTS.hazard,
         evidence_s: float = BELIEF_DEFAULTS.evidence_s,

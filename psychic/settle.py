@@ -28,7 +28,12 @@ from scipy.special import chdtri, erf
 from ._windows import window_bounds, window_sum
 from .trajectory import Trajectory
 
-__all__ = ["Settled", "SettledScore", "SortedWindow", "settledness"]
+__all__ = ["MAD_FLOOR", "SETTLE_WINDOW_S", "Settled", "SettledScore", "SortedWindow", "settledness"]
+
+#: The settledness window (s) and the MAD floor relative to the median: the defaults of
+#: settledness, SettledScore and the goal trackers built on them.
+SETTLE_WINDOW_S = 0.5
+MAD_FLOOR = 0.05
 
 _MAD = 1.482602218505602
 _NULL95_1D = float(np.sqrt(chdtri(1, 0.05)))
@@ -55,7 +60,9 @@ def _s_settled(r: Any, null95: Any, mad: Any) -> np.ndarray:
     return 0.5 * (1.0 + erf((centre - np.asarray(r)) / (np.sqrt(2.0) * np.asarray(mad))))
 
 
-def settledness(traj: Trajectory, window_s: float = 0.5, mad_floor: float = 0.05) -> np.ndarray:
+def settledness(
+    traj: Trajectory, window_s: float = SETTLE_WINDOW_S, mad_floor: float = MAD_FLOOR
+) -> np.ndarray:
     """``S_settled`` (T,) in [0, 1] from the windowed drift SNR (eq 11–12).
 
     The robust centre and spread are those of the steps that look settled under a
@@ -200,7 +207,9 @@ class SettledScore:
     independent of the stream's length. The first sample reads as settled.
     """
 
-    def __init__(self, n_axes: int, window_s: float = 0.5, mad_floor: float = 0.05, history: int = 400):
+    def __init__(
+        self, n_axes: int, window_s: float = SETTLE_WINDOW_S, mad_floor: float = MAD_FLOOR, history: int = 400
+    ):
         self.n_axes, self.window_s, self.mad_floor, self.history = n_axes, window_s, mad_floor, history
         self._null_d = float(np.sqrt(chdtri(n_axes, 0.05)))
         self.reset()

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import PsychicError
+from .goals import MATCH_RADIUS
 from .synthetic import Simulated
 from .trajectory import Trajectory
 
@@ -32,7 +33,7 @@ class StudyConfig:
     online: bool = True
     nll_refit_every: int = 10
     hold: float = 0.25
-    match_radius: float = 0.05
+    match_radius: float = MATCH_RADIUS
 
 
 def _rss(pred: np.ndarray, actual: np.ndarray) -> float:
