@@ -16,6 +16,7 @@ import casadi as ca
 import numpy as np
 
 from .config import MPCConfig
+from .limits import limit_intervals
 
 __all__ = ["CompiledClip"]
 
@@ -38,20 +39,13 @@ def _clip_function(config: MPCConfig) -> Any:
 
 
 def _build_clip_function(config: MPCConfig) -> Any:
-    d = config.n_axes
-    dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_jerk * config.dt
-    k = 2.0 / dt**2
+    d, a = config.n_axes, config.max_accel
     lo_box, hi_box = config.workspace
     u, p, v, w = (ca.SX.sym(n, d) for n in ("u", "p", "v", "u_prev"))
     out = []
     for i in range(d):
         lo, hi = ca.SX(-a), ca.SX(a)
-        reach = p[i] + v[i] * dt
-        for lo2, hi2 in (
-            ((-vmax - v[i]) / dt, (vmax - v[i]) / dt),
-            ((lo_box[i] - reach) * k, (hi_box[i] - reach) * k),
-            (w[i] - j, w[i] + j),
-        ):
+        for lo2, hi2 in limit_intervals(p[i], v[i], w[i], lo_box[i], hi_box[i], config):
             lo, hi = _intersect(lo, hi, lo2, hi2)
         out.append(ca.fmin(ca.fmax(u[i], lo), hi))
     return ca.Function("clip_command", [u, p, v, w], [ca.vertcat(*out)])

@@ -17,14 +17,15 @@ it can be reached within one step.
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import numpy as np
 
 from .config import MPCConfig
 
 __all__ = [
-    "SANE_MAGNITUDE", "brake_command", "clip_command", "constant_accel", "integrate", "operator_command",
-    "sane",
+    "SANE_MAGNITUDE", "brake_command", "clip_command", "constant_accel", "integrate", "limit_intervals",
+    "operator_command", "sane",
 ]  # fmt: skip
 
 #: Largest magnitude accepted from a sensor or a solver (metres, m/s, m/s²). OSQP's
@@ -41,6 +42,23 @@ def sane(x: np.ndarray | None) -> bool:
     return x.size == 0 or bool(np.abs(x).max() <= SANE_MAGNITUDE)
 
 
+def limit_intervals(p: Any, v: Any, u_prev: Any, lo_box: float, hi_box: float, config: MPCConfig) -> tuple:
+    """The intervals of acceleration one axis may take after the actuator bound, in order of
+    priority: the speed, the workspace and the jerk after the step, as ``((lo, hi), ...)``.
+
+    Plain arithmetic on the axis's position ``p``, velocity ``v`` and previous command
+    ``u_prev``: Python floats for :func:`clip_command`, CasADi symbols for its compiled twin.
+    """
+    dt, vmax, j = config.dt, config.max_speed, config.max_jerk * config.dt
+    k = 2.0 / dt**2
+    reach = p + v * dt  # where the step starts to carry the robot
+    return (
+        ((-vmax - v) / dt, (vmax - v) / dt),  # the speed after the step
+        ((lo_box - reach) * k, (hi_box - reach) * k),  # the workspace after the step
+        (u_prev - j, u_prev + j),  # the jerk
+    )
+
+
 def clip_command(
     u: np.ndarray, p: np.ndarray, v: np.ndarray, u_prev: np.ndarray, config: MPCConfig
 ) -> np.ndarray:
@@ -48,8 +66,7 @@ def clip_command(
 
     ``u`` must be finite; ``p``, ``v`` and ``u_prev`` finite and sane.
     """
-    dt, a, vmax, j = config.dt, config.max_accel, config.max_speed, config.max_jerk * config.dt
-    k = 2.0 / dt**2
+    a = config.max_accel
     lo_box, hi_box = config.workspace
     out = []
     # per axis in Python floats: D is 3, and a dozen float operations beat as many ufunc calls
@@ -57,13 +74,8 @@ def clip_command(
         u.tolist(), p.tolist(), v.tolist(), u_prev.tolist(), lo_box, hi_box, strict=True
     ):
         lo, hi = -a, a
-        reach = pi + vi * dt  # where the step starts to carry the robot
-        bounds = (
-            ((-vmax - vi) / dt, (vmax - vi) / dt),  # the speed after the step
-            ((b_lo - reach) * k, (b_hi - reach) * k),  # the workspace after the step
-            (wi - j, wi + j),  # the jerk
-        )
-        for lo2, hi2 in bounds:  # intersect, in this order; an empty one collapses to an edge
+        # intersect, in order of priority; an empty intersection collapses to an edge
+        for lo2, hi2 in limit_intervals(pi, vi, wi, b_lo, b_hi, config):
             if hi2 < lo:
                 hi = lo
             elif lo2 > hi:
