@@ -30,7 +30,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from psychic.control import DirectTeleop, HindsightAssistance, MPCConfig, PolicyBlending, SharedControlMPC
@@ -61,8 +61,16 @@ def make_controller(name: str, config: MPCConfig, goals: np.ndarray, model):
     return SharedControlMPC(model, config)
 
 
-def run(name: str, seed: int, index: int, duration: float) -> dict[str, float]:
-    """One closed-loop run of controller ``name``; the operator is drawn from ``[seed, index]``."""
+def run(
+    name: str, seed: int, index: int, duration: float, *, wrap: Callable | None = None
+) -> dict[str, float]:
+    """One closed-loop run of controller ``name``; the operator is drawn from ``[seed, index]``.
+
+    ``wrap(controller, hand)``, when given, is called once with the controller (built at the
+    first belief) and the run's ``psychic.HandProcess``, and the controller it returns is the
+    one stepped: for analyses that change what the controller sees (benchmarks/intent_oracle.py
+    hands it the operator's true intent) without a copy of this loop.
+    """
     goals = psychic.default_goals(3)
     config = MPCConfig()
     draw, noise = np.random.default_rng([seed, index]).spawn(2)
@@ -83,6 +91,8 @@ def run(name: str, seed: int, index: int, duration: float) -> dict[str, float]:
         belief = inference.update(t, sample)
         if ctrl is None:
             ctrl = make_controller(name, config, goals, belief.model)
+            if wrap is not None:
+                ctrl = wrap(ctrl, hand)
         state = np.concatenate([p, v])
         cmd = ctrl.step(state, sample, belief, t)
         ref = shadow.step(state, sample, None, t, hand_t=t)
