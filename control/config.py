@@ -86,6 +86,11 @@ class MPCConfig:
         the weight is ``w + alpha Q``, the goal and tracking terms exactly as written (``P``
         changes with alpha). Both have the same minimiser up to the scale of the position
         terms against R and S (:func:`~psychic.control.qp.arbitrated_reference`).
+    native_code : bool
+        With ``fixed_hessian``: True runs the step's main function (rollout to QP vectors) as C
+        that CasADi generates, built once by the machine's C compiler and cached
+        (:mod:`psychic.control.native`; the same bits, about 4x faster than CasADi's virtual
+        machine), when a compiler is found; False, or no compiler, evaluates it on the VM.
     accel_weight, jerk_weight : float
         R and S: ``R ||a_k||²`` and ``S ||a_k - a_{k-1}||²`` ((s²/m)²).
     alpha_max : float
@@ -142,6 +147,7 @@ class MPCConfig:
     assist_speed: float = 0.0
     assist_snap: float = 0.15
     fixed_hessian: bool = True
+    native_code: bool = True
     accel_weight: float = 3e-4
     jerk_weight: float = 3e-4
     alpha_max: float = 0.7
@@ -196,7 +202,7 @@ class MPCConfig:
         if self.disc_settled >= 1.0:
             raise ValidationError(f"{name('disc_settled')}: expected a number in [0, 1), got 1")
         as_choice(name("confidence"), self.confidence, CONFIDENCE_RULES)
-        for f in ("polish", "fixed_hessian"):
+        for f in ("polish", "fixed_hessian", "native_code"):
             if not isinstance(getattr(self, f), bool):
                 raise ValidationError(f"{name(f)}: expected a bool, got {getattr(self, f)!r}")
         if not isinstance(self.accept_inaccurate, bool):

@@ -151,6 +151,12 @@ class SharedControlMPC(Controller):
         self.last_problem: LastProblem | None = None
 
     @property
+    def native(self) -> bool:
+        """Whether the step's rollout-to-QP function runs as native code (``MPCConfig.native_code``;
+        :attr:`~psychic.control.step_functions.StepFunctions.native_reason` says why not)."""
+        return self._fast is not None and self._fast.native
+
+    @property
     def solver(self) -> OSQPSolver:
         """The OSQP adapter (set up once)."""
         return self._solver

@@ -21,7 +21,10 @@ composes the same formulas symbolically once per MPC into
 - ``check(z, l, u, p0) -> (sane, violation, plan, accels)``,
 
 each evaluated through a CasADi function buffer bound to numpy arrays (a few microseconds for
-the lot). ``sane`` is 1 when every value is finite and within ``SANE_MAGNITUDE``: the caller
+the lot). ``prepare``, a few thousand instructions on CasADi's virtual machine, runs as native
+code built from CasADi's C when the machine has a C compiler (``config.native_code``,
+:mod:`psychic.control.native`: the same bits); ``check`` is one sparse product, as fast on the
+VM. ``sane`` is 1 when every value is finite and within ``SANE_MAGNITUDE``: the caller
 takes the reference path (or rejects the solution) otherwise, so non-finite values never
 reach the formulas that would treat NaN differently from numpy. The tests compare both
 functions with the numpy reference along closed loops.
@@ -36,6 +39,7 @@ import numpy as np
 
 from .config import MPCConfig
 from .limits import SANE_MAGNITUDE
+from .native import native_function
 from .operator_dynamics import OperatorDynamics
 from .qp import QPData, QPStructure, assist_radii
 
@@ -81,6 +85,10 @@ class StepFunctions:
     qp : QPStructure
     config : MPCConfig
     Px : (nnz,) ``P``'s fixed values, returned in every prepared ``QPData``.
+
+    Attributes
+    ----------
+    native : bool — ``prepare`` runs as native code; ``native_reason`` says why not ("" when it does).
     """
 
     def __init__(
@@ -137,6 +145,12 @@ class StepFunctions:
             "mpc_prepare", [h, g, p, mse, alpha, goal, p0, v0, a_prev], [mean, var, ok, q, lv, uv, c, ref]
         )
         m, nz = qp.A.shape
+        if config.native_code:
+            build = native_function(prepare)
+            prepare = build.function
+            self.native, self.native_reason = build.native, build.reason
+        else:
+            self.native, self.native_reason = False, "MPCConfig.native_code is False"
         self._prepare = _Bound(
             prepare,
             [(d,), (d,), (n_p,), (n, d), (1,), (d,), (d,), (d,), (d,)],
