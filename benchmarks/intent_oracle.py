@@ -33,6 +33,12 @@ the true intent removes, ``(T - T*) / (T - B)``.
     python benchmarks/intent_oracle.py                 # 40 point-robot runs, 50 episodes per scene
     python benchmarks/intent_oracle.py --smoke         # 4 runs, 2 episodes per scene
     python benchmarks/intent_oracle.py --seed 7 --scene-seed 3000   # validation seeds
+    python benchmarks/intent_oracle.py --seed 7 --scene-seed 3000 --mpc-config assist_radius=inf
+
+``--mpc-config KEY=VALUE`` runs ``mpc`` and ``mpc*`` with MPCConfig settings other than the
+defaults: for analyses of a design change, on validation seeds (never the ones reported).
+The operator-robot disagreement (m/s², as the example and the experiment define it) is printed
+beside, since a faster controller can buy its speed with it.
 """
 
 from __future__ import annotations
@@ -40,12 +46,13 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from psychic.sim import SCENE_NAMES, SimulatedOperator, make_controller, make_scene, run_episode, scene_config
+from psychic.control import MPCConfig, SharedControlMPC
+from psychic.sim import SCENE_NAMES, SimulatedOperator, make_scene, run_episode, scene_config
 from psychic.sim.experiment import episode_seed
 
 import psychic
@@ -75,123 +82,25 @@ def load(relative: str, name: str) -> Any:
 
 
 limits_bound = load("benchmarks/limits_bound.py", "intent_oracle_limits_bound")
+true_intent = load("benchmarks/true_intent.py", "intent_oracle_true_intent")
+TrueIntent, told, told_controller, noting = (
+    true_intent.TrueIntent, true_intent.told, true_intent.told_controller, true_intent.noting
+)  # fmt: skip
 
 
-# --------------------------------------------------------------------- the true intent
-class TrueIntentBelief:
-    """An online belief with ``goal``, ``goal_index`` and ``goal_probs`` replaced; every other
-    attribute (``model``, ``jump``, ``settled``, ``velocity``, ``t``...) is read from ``inferred``
-    (its deferred fields are computed only if a controller reads them, as before)."""
-
-    __slots__ = ("goal", "goal_index", "goal_probs", "inferred")
-
-    def __init__(self, inferred: Any, goal: np.ndarray, goal_index: int, goal_probs: np.ndarray) -> None:
-        self.inferred, self.goal, self.goal_index, self.goal_probs = inferred, goal, goal_index, goal_probs
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inferred, name)
-
-
-def true_intent_belief(belief: Any, goal: np.ndarray, index: int, n_goals: int) -> TrueIntentBelief:
-    """``belief`` told the true goal: ``goal`` (D,) m, its ``index`` and a one-hot (n_goals,)."""
-    probs = np.zeros(n_goals)
-    probs[index] = 1.0
-    return TrueIntentBelief(belief, np.array(goal, dtype=float), int(index), probs)
-
-
-class TrueIntent:
-    """A controller that steps ``build(first belief)`` on beliefs told the true intent.
-
-    Parameters
-    ----------
-    build : callable
-        ``build(belief) -> controller``, called at the first step (the MPC is built from the
-        first belief's model, as the loops build it) and again after :meth:`reset`.
-    truth : callable
-        ``truth(p) -> (goal (D,), index)``: the operator's intended goal for the step about to
-        run, given the robot position ``p`` (m) the operator will look at.
-    n_goals : int
-        Length of the one-hot ``goal_probs``.
-    config : MPCConfig
-        The inner controller's settings (the episode loop reads them before the first step).
-
-    Attributes
-    ----------
-    told : list of TrueIntentBelief
-        Every belief handed to the inner controller, in order (None where there was none).
-    """
-
-    def __init__(self, build: Callable, truth: Callable, n_goals: int, config: Any) -> None:
-        self.build, self.truth, self.n_goals, self.config = build, truth, int(n_goals), config
-        self.reset()
-
-    def reset(self) -> None:
-        self.inner: Any = None
-        self.told: list[TrueIntentBelief | None] = []
-
-    def step(self, robot_state, hand, belief=None, t=None, *, hand_t=None):
-        p = np.asarray(robot_state, dtype=float)[: self.config.n_axes]
-        goal, index = self.truth(p)
-        told = None if belief is None else true_intent_belief(belief, goal, index, self.n_goals)
-        self.told.append(told)
-        if self.inner is None:
-            self.inner = self.build(belief)
-        return self.inner.step(robot_state, hand, told, t, hand_t=hand_t)
-
-    @property
-    def stats(self) -> dict[str, Any]:
-        return {} if self.inner is None else self.inner.stats
-
-
-def hand_truth(hand: psychic.HandProcess) -> Callable:
-    """``truth(p)`` of a hand process: the goal it intends for the step it takes looking at ``p``."""
-
-    def truth(p: np.ndarray) -> tuple[np.ndarray, int]:
-        index = hand.observe(p).goal_index
-        return hand.goals[index], index
-
-    return truth
-
-
-def operator_truth(operator: SimulatedOperator, scene: Any) -> Callable:
-    """``truth(p)`` of the loop's simulated operator; the index is into ``scene.operator_goals``
-    (the known goals first, an unlisted goal after them)."""
-
-    def truth(p: np.ndarray) -> tuple[np.ndarray, int]:
-        index = operator.process.observe(p).goal_index
-        return scene.operator_goals[index], index
-
-    return truth
-
-
-def told_controller(name: str, scene: Any, operator: SimulatedOperator) -> TrueIntent:
-    """Controller ``name`` of the episode loop, told the true intent of ``operator`` in ``scene``."""
-    cfg = scene_config(scene)
-    return TrueIntent(
-        lambda belief: make_controller(name, cfg, None if belief is None else belief.model),
-        operator_truth(operator, scene),
-        scene.operator_goals.shape[0],
-        cfg,
-    )
-
-
-# ------------------------------------------------------------------------ the runs
-def told(ctrl: Any, hand: psychic.HandProcess) -> TrueIntent:
-    """The example's ``wrap`` hook: ``ctrl`` told the true intent of ``hand``."""
-    return TrueIntent(lambda _: ctrl, hand_truth(hand), hand.goals.shape[0], ctrl.config)
-
-
-def noting(hands: list) -> Callable:
-    """A ``wrap`` hook that notes the run's hand process and changes nothing."""
+def reconfigured(changes: dict[str, Any], then: Any = None) -> Any:
+    """A ``wrap`` hook that rebuilds the example's MPC with ``changes`` to its config (then ``then``)."""
 
     def wrap(ctrl: Any, hand: psychic.HandProcess) -> Any:
-        hands.append(hand)
-        return ctrl
+        ctrl = SharedControlMPC(ctrl.model, ctrl.config.replace(**changes))
+        return ctrl if then is None else then(ctrl, hand)
 
     return wrap
 
 
-def point_robot_rows(seed: int, n_runs: int, duration: float) -> list[dict[str, Any]]:
+def point_robot_rows(
+    seed: int, n_runs: int, duration: float, mpc_config: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """Every variant on the point-robot example's runs ``[seed, i]``, with each run's bound."""
     ex = load("examples/assist_point_robot.py", "intent_oracle_example")
     config = ex.MPCConfig()
@@ -201,12 +110,14 @@ def point_robot_rows(seed: int, n_runs: int, duration: float) -> list[dict[str, 
     for i in range(n_runs):
         hands: list = []
         wraps = {"direct": noting(hands), "hindsight*": told, "mpc*": told}  # direct: the example's run
+        if mpc_config:
+            wraps["mpc"], wraps["mpc*"] = reconfigured(mpc_config), reconfigured(mpc_config, told)
         for variant in VARIANTS:
             wrap = wraps.get(variant)
             r = ex.run(variant.rstrip("*"), seed, i, duration, wrap=wrap)
             setting = "change-of-mind" if i % 2 else "single-goal"
             rows.append({"setting": setting, "run": i, "variant": variant, "time_to_goal": r["time_to_goal"],
-                         "success": bool(r["success"])})  # fmt: skip
+                         "success": bool(r["success"]), "disagreement": r["disagreement"]})  # fmt: skip
         hand = hands[0]
         key = (tuple(hand.start), hand.goal_sequence[-1])
         if key not in bounds:
@@ -236,15 +147,19 @@ def scene_bound(scene: Any, *, jerk: bool = True) -> float:
     return b.time
 
 
-def scene_episode(scenario: str, variant: str, seed: int) -> Any:
+def scene_episode(scenario: str, variant: str, seed: int, config: Any = None) -> Any:
     """One episode of ``psychic experiment`` (the same call), or its true-intent twin."""
     scene = make_scene(scenario)
     operator = SimulatedOperator("jdd")
-    controller = told_controller(variant[:-1], scene, operator) if variant.endswith("*") else variant
-    return run_episode(scene, operator, controller, seed=seed)
+    if variant.endswith("*"):
+        return run_episode(scene, operator, told_controller(variant[:-1], scene, operator, config), seed=seed)
+    return run_episode(scene, operator, variant, seed=seed, config=config)
 
 
-def scene_rows(seed: int, n_episodes: int, scenarios: Sequence[str] = SCENE_NAMES) -> list[dict[str, Any]]:
+def scene_rows(
+    seed: int, n_episodes: int, scenarios: Sequence[str] = SCENE_NAMES, mpc_config: dict | None = None
+) -> list[dict[str, Any]]:
+    changed = MPCConfig().replace(**mpc_config) if mpc_config else None
     rows = []
     for scenario in scenarios:
         scene = make_scene(scenario)
@@ -252,10 +167,11 @@ def scene_rows(seed: int, n_episodes: int, scenarios: Sequence[str] = SCENE_NAME
         for i in range(n_episodes):
             s = episode_seed(seed, scenario, i)
             for variant in VARIANTS:
-                m = scene_episode(scenario, variant, s).metrics
+                config = changed if variant.startswith("mpc") else None
+                m = scene_episode(scenario, variant, s, config).metrics
                 ttg = m.time_to_goal if m.success else m.duration  # a failure counts at its end
                 rows.append({"setting": scenario, "run": i, "variant": variant, "time_to_goal": ttg,
-                             "success": m.success})  # fmt: skip
+                             "success": m.success, "disagreement": m.disagreement})  # fmt: skip
             for variant, value in bound.items():
                 rows.append({"setting": scenario, "run": i, "variant": variant, "time_to_goal": value,
                              "success": True})  # fmt: skip
@@ -300,19 +216,23 @@ def analyse(df: Any, settings: Sequence[str]) -> dict[str, dict[str, Any]]:
         target = AIM * t["hindsight"][0]
         sub = df[df.setting == setting]
         fails = {v: int((~sub[sub.variant == v]["success"]).sum()) for v in VARIANTS}
+        agree = {v: float(sub[sub.variant == v]["disagreement"].mean()) for v in VARIANTS}
         out[setting] = {"times": t, "ratios": ratios, "decomposition": decomposition, "target": target,
-                        "failures": fails, "n": len(_times(df, setting, "mpc"))}  # fmt: skip
+                        "failures": fails, "n": len(_times(df, setting, "mpc")),
+                        "disagreement": agree}  # fmt: skip
     return out
 
 
 def print_tables(res: dict[str, dict[str, Any]]) -> None:
-    head = ["setting", "n", *VARIANTS, "bound", "bound (no jerk)", "failures d/h/m/h*/m*"]
+    head = ["setting", "n", *VARIANTS, "bound", "bound (no jerk)", "failures d/h/m/h*/m*",
+            "disagreement h/m/h*/m* (m/s²)"]  # fmt: skip
     print("### Time to goal (s), geometric mean [95 % CI]; * = told the true intent\n")
     print("| " + " | ".join(head) + " |\n|" + "|".join([":--"] + ["--:"] * (len(head) - 1)) + "|")
     for s, r in res.items():
         cells = [_fmt(r["times"][v]) for v in (*VARIANTS, "bound", "bound (no jerk)")]
         fails = "/".join(map(str, r["failures"].values()))
-        print(f"| {s} | {r['n']} | " + " | ".join(cells) + f" | {fails} |")
+        agree = "/".join(f"{r['disagreement'][v]:.2f}" for v in VARIANTS[1:])
+        print(f"| {s} | {r['n']} | " + " | ".join(cells) + f" | {fails} | {agree} |")
     keys = list(next(iter(res.values()))["ratios"])
     print("\n### Paired ratios of time to goal (geometric mean [95 % CI], same seeds)\n")
     print("| setting | " + " | ".join(keys) + " |\n|:--|" + "--:|" * len(keys))
@@ -345,6 +265,18 @@ def check_published(res: dict[str, dict[str, Any]]) -> bool:
     return ok
 
 
+def _value(text: str) -> Any:
+    """A command-line setting's value: a bool, an int, a float (``inf`` too), else the text."""
+    if text in ("True", "False"):
+        return text == "True"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     import pandas as pd
 
@@ -356,25 +288,31 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--seed", type=int, default=2024, help="the point-robot example's seed")
     parser.add_argument("--scene-seed", type=int, default=0, help="the experiment's seed (episode_seed)")
     parser.add_argument("--only", choices=("robot", "scenes"), default=None)
+    parser.add_argument("--mpc-config", action="append", default=[], metavar="KEY=VALUE",
+                        help="an MPCConfig setting for mpc, mpc* (not the defaults; repeatable)")  # fmt: skip
     parser.add_argument("--smoke", action="store_true", help="4 short runs and 2 episodes per scene")
     args = parser.parse_args(argv)
     n_runs, duration, n_eps = (4, 6.0, 2) if args.smoke else (max(2, args.runs), 15.0, max(2, args.episodes))
+    changes = {k: _value(v) for k, v in (item.split("=", 1) for item in args.mpc_config)}
+    MPCConfig().replace(**changes)  # a bad setting fails here, before any run
     start = time.perf_counter()
     rows = []
     if args.only != "scenes":
-        robot = point_robot_rows(args.seed, n_runs, duration)
+        robot = point_robot_rows(args.seed, n_runs, duration, changes)
         for r in robot:
             r["setting"] = f"robot: {r['setting']}"
         rows += robot + [{**r, "setting": "point robot"} for r in robot]
     if args.only != "robot":
-        rows += scene_rows(args.scene_seed, n_eps)
+        rows += scene_rows(args.scene_seed, n_eps, mpc_config=changes)
     df = pd.DataFrame(rows)
     settings = list(dict.fromkeys(df["setting"]))
     res = analyse(df, settings)
     print(f"point robot: {n_runs} runs, seed {args.seed}; scenes: {n_eps} episodes each, seed "
-          f"{args.scene_seed}; {time.perf_counter() - start:.0f} s wall, one process\n")  # fmt: skip
+          f"{args.scene_seed}; {time.perf_counter() - start:.0f} s wall, one process")  # fmt: skip
+    print(f"MPC settings changed from the defaults: {changes}\n" if changes else "")
     print_tables(res)
-    published_args = not args.smoke and (args.seed, n_runs, args.scene_seed, n_eps) == (2024, 40, 0, 50)
+    published_args = not args.smoke and not changes
+    published_args &= (args.seed, n_runs, args.scene_seed, n_eps) == (2024, 40, 0, 50)
     print()
     if published_args:
         reproduced = check_published(res)

@@ -176,3 +176,18 @@ def test_main_smoke_on_the_point_robot(capsys):
         gap = t[c][0] - t["bound"][0]
         assert d[c]["removed by true intent"] == pytest.approx((t[c][0] - t[c + "*"][0]) / gap, rel=1e-12)
     assert r["target"] == pytest.approx(0.85 * t["hindsight"][0])
+
+
+def test_mpc_settings_from_the_command_line():
+    assert io._value("inf") == math.inf and io._value("0.3") == 0.3 and io._value("20") == 20
+    assert io._value("True") is True and io._value("margin") == "margin"
+    ex = io.load("examples/assist_point_robot.py", "test_intent_oracle_example_config")
+    built = []
+
+    def note(ctrl, hand):
+        built.append(ctrl)
+        return ctrl
+
+    ex.run("mpc", 3, 0, 2.0, wrap=io.reconfigured({"assist_radius": math.inf}, note))
+    assert built[0].config.assist_radius == math.inf
+    assert built[0].config.replace(assist_radius=MPCConfig().assist_radius) == MPCConfig()
