@@ -106,12 +106,12 @@ class Gate:
             return "invalid robot state"
         if not prop.acceptable:
             return f"status {prop.status}" + (f" ({prop.note})" if prop.note else "")
-        named = (("command", prop.u), ("plan", prop.plan), ("accelerations", prop.accels),
-                 ("rollout", prop.rollout))  # fmt: skip
         if prop.u is None:
             return "command not finite or insane"
+        named = (("command", prop.u), ("plan", prop.plan), ("accelerations", prop.accels),
+                 ("rollout", prop.rollout))  # fmt: skip
         # one test of all of them (the common case passes), then the first that fails is named
-        if not sane(np.concatenate([np.ravel(a) for _, a in named if a is not None])):
+        if not sane(np.concatenate([a for _, a in named if a is not None], axis=None)):
             for name, arr in named:
                 if arr is not None and not sane(arr):
                     return f"{name} not finite or insane"

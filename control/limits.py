@@ -28,18 +28,28 @@ __all__ = [
     "operator_command", "sane",
 ]  # fmt: skip
 
-#: Largest magnitude accepted from a sensor or a solver (metres, m/s, m/s²). OSQP's
-#: infeasibility certificates come back as ~2.1e9; nothing near that is a real state.
+#: Largest magnitude accepted from a sensor or a solver (metres, m/s, m/s²): of an array's
+#: Euclidean norm over all its entries. OSQP's infeasibility certificates come back as ~2.1e9;
+#: nothing near that is a real state.
 SANE_MAGNITUDE = 1e6
+_SANE_SQUARED = SANE_MAGNITUDE**2
 
 
 def sane(x: np.ndarray | None) -> bool:
-    """Finite and within :data:`SANE_MAGNITUDE` (NaN fails the comparison)."""
+    """Finite, with the Euclidean norm of all entries within :data:`SANE_MAGNITUDE` (so is every
+    entry); empty arrays are sane.
+
+    One reduction: the sum of squares is NaN when an entry is NaN and inf when one is infinite
+    or the sum overflows (its terms are never negative), and NaN fails the comparison.
+    """
     if x is None:
         return False
-    if type(x) is not np.ndarray:
+    if type(x) is not np.ndarray or x.dtype != np.float64:
         x = np.asarray(x)
-    return x.size == 0 or bool(np.abs(x).max() <= SANE_MAGNITUDE)
+        if x.dtype.kind not in "biuf":  # complex, object, strings: not a real quantity
+            return False
+        x = x.astype(float)
+    return bool(np.vdot(x, x) <= _SANE_SQUARED)
 
 
 def limit_intervals(p: Any, v: Any, u_prev: Any, lo_box: float, hi_box: float, config: MPCConfig) -> tuple:

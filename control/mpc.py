@@ -136,7 +136,7 @@ class SharedControlMPC(Controller):
             self._Px = qp_data(self.qp, zeros, zeros, zeros, np.zeros((n, d)), self._weights, 0.0, None).Px
             self._Px.flags.writeable = False
         self._A_csr = self.qp.A.tocsr()
-        self.trust = self._trust = RolloutTrust(config)
+        self.trust = self._trust = RolloutTrust(config, native=config.native_code)
         # with a fixed Hessian the step's vectors come from two compiled functions (the numpy
         # functions of qp, trust and operator_dynamics are their reference)
         self._fast = StepFunctions(self.dynamics, self.qp, config, self._Px) if config.fixed_hessian else None

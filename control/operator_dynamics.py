@@ -21,6 +21,7 @@ baked in (``p`` of size 0).
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import casadi as ca
@@ -167,6 +168,7 @@ class OperatorDynamics:
         self._buffer = None
         self._last_model: Any = None  # parameters_for's last model and whether its structure matched
         self._last_match = False
+        self._matched: Any = None  # a structure object found equal to ours (snapshots share one)
 
     def parameters_for(self, model: Any) -> np.ndarray | None:
         """``model.parameter_vector()`` when ``model`` shares the built structure, else None.
@@ -179,7 +181,11 @@ class OperatorDynamics:
             return None
         try:
             if model is not self._last_model:
-                self._last_match = bool(model.casadi_structure() == self.structure)
+                structure = model.casadi_structure()
+                # the snapshots of one stream share one structure object: compared once
+                self._last_match = structure is self._matched or bool(structure == self.structure)
+                if self._last_match:
+                    self._matched = structure
                 self._last_model = model
             if not self._last_match:
                 return None
@@ -188,7 +194,8 @@ class OperatorDynamics:
                 p = np.asarray(p, dtype=float).reshape(-1)
         except Exception:  # a snapshot that cannot report its coefficients is not followed
             return None
-        if p.shape != self.parameters.shape or not np.isfinite(p).all():
+        # finite (the sum of squares of a NaN or inf, or of values beyond 1e154, is not)
+        if p.shape != self.parameters.shape or not math.isfinite(np.vdot(p, p)):
             return None
         return p
 

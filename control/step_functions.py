@@ -24,7 +24,7 @@ each evaluated through a CasADi function buffer bound to numpy arrays (a few mic
 the lot). ``prepare``, a few thousand instructions on CasADi's virtual machine, runs as native
 code built from CasADi's C when the machine has a C compiler (``config.native_code``,
 :mod:`psychic.control.native`: the same bits); ``check`` is one sparse product, as fast on the
-VM. ``sane`` is 1 when every value is finite and within ``SANE_MAGNITUDE``: the caller
+VM. ``sane`` is 1 when the values are finite and their norm within ``SANE_MAGNITUDE``: the caller
 takes the reference path (or rejects the solution) otherwise, so non-finite values never
 reach the formulas that would treat NaN differently from numpy. The tests compare both
 functions with the numpy reference along closed loops.
@@ -43,7 +43,7 @@ from .native import native_function
 from .operator_dynamics import OperatorDynamics
 from .qp import QPData, QPStructure, assist_radii
 
-__all__ = ["Prepared", "StepFunctions"]
+__all__ = ["Prepared", "StepFunctions", "all_sane"]
 
 
 class Prepared(NamedTuple):
@@ -58,9 +58,10 @@ class Prepared(NamedTuple):
     reference: np.ndarray
 
 
-def _all_sane(x: Any) -> Any:
-    """1 when every entry of ``x`` is within ``SANE_MAGNITUDE`` (NaN compares false), else 0."""
-    return ca.sum1(ca.vec(ca.fabs(x) <= SANE_MAGNITUDE)) == x.numel()
+def all_sane(x: Any) -> Any:
+    """1 when ``x`` is finite with a Euclidean norm within ``SANE_MAGNITUDE``, as
+    :func:`~psychic.control.limits.sane` (NaN compares false), else 0."""
+    return ca.sumsqr(x) <= SANE_MAGNITUDE**2
 
 
 class _Bound:
@@ -140,7 +141,7 @@ class StepFunctions:
             b[nd : nd + d] = v0
         lv[j0 : j0 + d] = ca.DM(qp.l[j0 : j0 + d]) + a_prev
         uv[j0 : j0 + d] = ca.DM(qp.u[j0 : j0 + d]) + a_prev
-        ok = ca.logic_and(_all_sane(mean), _all_sane(var))
+        ok = ca.logic_and(all_sane(mean), all_sane(var))
         prepare = ca.Function(
             "mpc_prepare", [h, g, p, mse, alpha, goal, p0, v0, a_prev], [mean, var, ok, q, lv, uv, c, ref]
         )
@@ -164,7 +165,7 @@ class StepFunctions:
         viol = ca.fmax(ca.mmax(ca.fmax(lz - az, az - uz)), 0.0)
         plan = ca.horzcat(p0m, ca.reshape(z[qp.p_slice.start : qp.p_slice.stop], d, n))
         accels = ca.reshape(z[qp.a_slice.start : qp.a_slice.stop], d, n) / qp.dt**2
-        check = ca.Function("mpc_check", [z, lz, uz, p0m], [_all_sane(z), viol, plan, accels])
+        check = ca.Function("mpc_check", [z, lz, uz, p0m], [all_sane(z), viol, plan, accels])
         self._check = _Bound(check, [(nz,), (m,), (m,), (d,)], [(1,), (1,), (n + 1, d), (n, d)])
 
     def prepare(

@@ -16,6 +16,11 @@ The trust of step k on axis d is
 
 and 0 from the first step at which the predicted mean leaves the workspace (a rollout that
 leaves the box is not tracked beyond it: the operator steers the robot, which cannot follow).
+
+Scoring runs on every control step. With ``native=True`` the regular case (every stored rollout
+due at its age: samples at a steady rate) is one native function (:mod:`psychic.control.native`)
+reading the stored rollouts in place, the same IEEE operations as the numpy code, which stays
+the reference and takes every other case.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import math
 import numpy as np
 
 from .config import MPCConfig
+from .native import native_function
 
 __all__ = ["RolloutTrust"]
 
@@ -37,9 +43,12 @@ class RolloutTrust:
     config : MPCConfig
         ``horizon``, ``dt``, ``workspace``, ``track_var_scale``, ``trust_prior_var`` and
         ``trust_memory_s``.
+    native : bool
+        Score regular samples with native code when it can be built here (module docstring;
+        :attr:`native` says whether it was).
     """
 
-    def __init__(self, config: MPCConfig) -> None:
+    def __init__(self, config: MPCConfig, *, native: bool = False) -> None:
         self.n = config.horizon
         self.dt = config.dt
         self.scale = config.track_var_scale
@@ -51,15 +60,27 @@ class RolloutTrust:
         ages = np.arange(1, self.n + 1)
         self._by_age = (np.arange(self.n)[:, None] - ages) % self.n
         self._ages, self._ages_f = ages, ages.astype(float)
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the stored rollouts and the errors (back to the prior)."""
         # row k holds mse_k (row 0 unused): a k-step error updates row k without an index shift
         self._mse = np.full((self.n + 1, self.d), self.prior)
         # the last N rollouts in a ring: their sample times (NaN: empty, never scored) and means
+        # (filled in place by reset: the native scorer reads them where they are)
         self._times = np.full(self.n, np.nan)
         self._means = np.zeros((self.n, self.n + 1, self.d))
+        self._scorer = _NativeScorer(self, config) if native else None
+        if self._scorer is not None and not self._scorer.native:
+            self._scorer = None
+        self.reset()
+
+    @property
+    def native(self) -> bool:
+        """Whether regular samples are scored by native code."""
+        return self._scorer is not None
+
+    def reset(self) -> None:
+        """Forget the stored rollouts and the errors (back to the prior)."""
+        self._mse.fill(self.prior)
+        self._times.fill(np.nan)
+        self._means.fill(0.0)
         self._next = 0
         self._last_t = -math.inf
 
@@ -80,6 +101,8 @@ class RolloutTrust:
         if not math.isfinite(t) or t <= self._last_t:
             return
         self._last_t = t
+        if self._scorer is not None and self._scorer.score(t, hand, self._next):
+            return
         # The regular case: the rollout made k samples ago is due at its k-th step, for every k.
         # Then the rule below selects exactly these (|s - k| < 1/4 rounds s to k), each k once.
         slots = self._by_age[self._next]
@@ -118,3 +141,58 @@ class RolloutTrust:
         if rows.size:
             tau[rows[0] :] = 0.0
         return tau
+
+
+class _NativeScorer:
+    """The regular case of :meth:`RolloutTrust.observe` as one native function: ``score(t, hand,
+    next)`` updates the trust's errors in place and returns True when every stored rollout is
+    due at its age, else changes nothing and returns False. The rollouts' times and due means
+    are gathered by precomputed flat indices per ring position (one ``take`` each)."""
+
+    def __init__(self, trust: RolloutTrust, config: MPCConfig) -> None:
+        import casadi as ca
+
+        n, d, dt = trust.n, trust.d, trust.dt
+        sym = ca.SX.sym
+        t, hand = sym("t"), sym("hand", d)
+        times, due = sym("times", n), sym("due", d, n)  # column-major (D, N): C-ordered (N, D)
+        mse = sym("mse", d, n)
+        regular, rows = 1, []
+        for k in range(1, n + 1):
+            # numpy's |(t - t_k) / dt - k| < 1/4, element by element
+            regular = regular * (ca.fabs((t - times[k - 1]) / dt - float(k)) < 0.25)
+            err = hand - due[:, k - 1]
+            old = mse[:, k - 1]
+            rows.append(old + trust.rate * (ca.fmin(err * err, trust.prior) - old))
+        f = ca.Function("trust_score", [t, hand, times, due, mse], [regular, ca.horzcat(*rows)])
+        build = native_function(f)
+        self.native, self.reason = build.native, build.reason
+        # per ring position: the slots of the rollouts made 1..N samples ago, and the flat
+        # indices of their due means (slot s, step k: s * (N+1) * D + k * D + j)
+        slots = trust._by_age
+        steps = trust._ages[None, :, None] * d + np.arange(d)[None, None, :]
+        self._slots = slots
+        self._flat_due = (slots[:, :, None] * (n + 1) * d + steps).reshape(n, n * d)
+        self._means = trust._means.reshape(-1)  # a view: reset fills the ring in place
+        self._times = trust._times
+        self._inputs = [np.zeros(1), np.zeros(d), np.zeros(n), np.zeros(n * d)]
+        self._regular, self._rows = np.zeros(1), np.zeros((n, d))
+        self._target = trust._mse[1:]
+        buffer, self._eval = build.function.buffer()
+        for i, arr in enumerate([*self._inputs, self._target]):
+            buffer.set_arg(i, memoryview(arr))
+        buffer.set_res(0, memoryview(self._regular))
+        buffer.set_res(1, memoryview(self._rows))
+        self._buffer = buffer  # keeps the bound views alive
+
+    def score(self, t: float, hand: np.ndarray, next_slot: int) -> bool:
+        x = self._inputs
+        x[0][0] = t
+        x[1][:] = hand
+        x[2][:] = self._times[self._slots[next_slot]]
+        x[3][:] = self._means.take(self._flat_due[next_slot])
+        self._eval()
+        if not self._regular[0]:
+            return False
+        self._target[:] = self._rows
+        return True

@@ -311,7 +311,7 @@ class SindyOperator(OperatorModel):
             return None
         state = self.__dict__
         if m.terms is None:
-            return None if any(n in state for n in _TERM_LISTS) else m
+            return m if state.keys().isdisjoint(_TERM_LISTS) else None
         return m if all(state.get(n) is t for n, t in zip(_TERM_LISTS, m.terms, strict=True)) else None
 
     def parameter_vector(self) -> np.ndarray:

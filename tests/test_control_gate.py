@@ -319,3 +319,34 @@ def test_any_input_gives_a_safe_command(all_controllers, model, steps):
             bel = belief(model, **b) if b is not None else None
             c = ctl.step(np.array(state), None if hand is None else np.array(hand), bel, t)
             assert_safe(c, state, u_prev)
+
+
+def test_sane_means_finite_with_a_bounded_norm_in_numpy_and_in_casadi():
+    """``sane`` (numpy) and the compiled functions' test agree: finite, Euclidean norm within
+    SANE_MAGNITUDE; one NaN or inf anywhere, or an overflowing sum of squares, is insane."""
+    import casadi as ca
+    from psychic.control.limits import SANE_MAGNITUDE, sane
+    from psychic.control.step_functions import all_sane
+
+    x = ca.SX.sym("x", 7)
+    compiled = ca.Function("sane", [x], [all_sane(x)])
+    rng = np.random.default_rng(3)
+    cases = [
+        np.zeros(7),
+        np.full(7, SANE_MAGNITUDE / np.sqrt(7) * 0.999),
+        np.full(7, SANE_MAGNITUDE / np.sqrt(7) * 1.001),
+    ]
+    for _ in range(300):
+        v = rng.normal(0, 1, 7) * 10.0 ** rng.uniform(-3, 200)
+        if rng.random() < 0.3:
+            v[rng.integers(7)] = rng.choice([np.nan, np.inf, -np.inf])
+        cases.append(v)
+    for v in cases:
+        want = bool(
+            np.all(np.isfinite(v)) and np.sqrt(np.sum(v.astype(np.longdouble) ** 2)) <= SANE_MAGNITUDE
+        )
+        assert sane(v) is want
+        assert bool(compiled(v)) is want
+        assert sane(v.reshape(1, 7)) is want  # any shape: all its entries
+    assert sane(np.zeros(0)) and sane([1, 2]) and sane(np.array([3, 4], dtype=np.int64))
+    assert not sane(None) and not sane(["a"]) and not sane([None]) and not sane(np.array([1 + 2j]))

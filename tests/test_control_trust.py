@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 from psychic.control import MPCConfig, SharedControlMPC, arbitration
+from psychic.control.native import find_compiler
 from psychic.control.qp import arbitrated_reference, assist_points, assist_radii, qp_data, trusted_hand
 from psychic.control.trust import RolloutTrust
 
@@ -70,12 +71,17 @@ def reference_observe(times, means, mse, rate, prior, t, hand):
         mse[k] = mse[k] + rate * (np.minimum(err * err, prior) - mse[k])
 
 
+@pytest.mark.parametrize("native", [False, True])
 @pytest.mark.parametrize("regular", [False, True])
-def test_scoring_equals_the_array_rule_on_irregular_late_and_repeated_samples(regular):
+def test_scoring_equals_the_array_rule_on_irregular_late_and_repeated_samples(regular, native):
     """Jittered stamps near the quarter-step edges, dropouts, repeats and older stamps; and
-    regular 20 Hz stamps with a small jitter (the common case, which takes a shortcut)."""
+    regular 20 Hz stamps with a small jitter (the common case, which takes a shortcut: in numpy,
+    and with ``native`` in native code when a compiler is found)."""
     rng = np.random.default_rng(4)
-    trust = RolloutTrust(CFG)
+    trust = RolloutTrust(CFG, native=native)
+    if native and find_compiler() is not None:
+        assert trust.native
+    shortcuts = 0
     mse = np.full((N + 1, D), CFG.trust_prior_var)
     times, means, slot, last, t, scored = [math.nan] * N, np.zeros((N, N + 1, D)), 0, -math.inf, 0.0, 0
     for i in range(3000):
@@ -88,6 +94,9 @@ def test_scoring_equals_the_array_rule_on_irregular_late_and_repeated_samples(re
             )
         hand = rng.normal(0, 0.05, D)
         before = mse.copy()
+        if trust.native:
+            shortcuts += trust._scorer.score(t, hand, trust._next) if t > last else 0
+            trust._mse[1:] = before[1:]  # the score was a probe: observe decides below
         trust.observe(t, hand)
         if math.isfinite(t) and t > last:
             last = t
@@ -100,6 +109,8 @@ def test_scoring_equals_the_array_rule_on_irregular_late_and_repeated_samples(re
         trust.remember(t, mean)
         np.testing.assert_array_equal(trust.mse, mse[1:])
     assert scored > 1000
+    if trust.native and regular:  # the native scorer took the regular samples
+        assert shortcuts > 2900, shortcuts
 
 
 def test_a_rollout_is_not_tracked_beyond_where_it_leaves_the_workspace():
