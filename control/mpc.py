@@ -54,8 +54,8 @@ from .qp import (
     arbitrated_reference,
     assist_points,
     assist_radii,
-    build_qp,
     qp_data,
+    shared_qp,
     split_solution,
     trusted_hand,
     violation,
@@ -125,7 +125,7 @@ class SharedControlMPC(Controller):
                 f"use MPCConfig(n_axes={self.dynamics.n_axes}, ...)"
             )
         self.model = model
-        self.qp: QPStructure = build_qp(config)
+        self.qp: QPStructure = shared_qp(config)
         self._solver = OSQPSolver(self.qp, config)
         self._lo, self._hi = config.workspace_lo, config.workspace_hi
         self._weights = np.full((config.horizon, config.n_axes), config.track_weight)

@@ -29,6 +29,8 @@ import numpy as np
 
 from psychic.exceptions import ValidationError
 
+from .function_cache import FunctionCache
+
 __all__ = ["OperatorDynamics", "OperatorFunction", "operator_function"]
 
 _OUTPUTS = ("drift", "diffusion", "jump_rate", "jump_var", "jump_mean")
@@ -50,6 +52,33 @@ def _n_axes(model: Any) -> int:
             f"{type(model).__name__} without it; call fit(...) first"
         )
     return int(d)
+
+
+def _parameters(model: Any, f: Any) -> np.ndarray:
+    """``model.parameter_vector()`` checked against the parametric function ``f``."""
+    params = np.asarray(model.parameter_vector(), dtype=float).reshape(-1)
+    if params.size != f.numel_in(2) or not np.all(np.isfinite(params)):
+        raise ValidationError(
+            f"model: parameter_vector() has {params.size} values (finite: "
+            f"{bool(np.all(np.isfinite(params)))}), its parametric function takes {f.numel_in(2)}"
+        )
+    return params
+
+
+def _cache_key(model: Any, n_steps: int, dt: float) -> tuple | None:
+    """What determines a parametric model's rollout: its class, ``casadi_structure()``, N and dt."""
+    structure = getattr(model, "casadi_structure", None)
+    if not callable(structure):
+        return None
+    try:
+        s = structure()
+    except Exception:  # a model that cannot say: built, not kept
+        return None
+    return None if s is None else (type(model), s, n_steps, dt)
+
+
+# (class, structure, N, dt) -> (terms, rollout, structure) of parametric models
+_ROLLOUTS = FunctionCache()
 
 
 def operator_function(model: Any) -> OperatorFunction:
@@ -86,12 +115,7 @@ def operator_function(model: Any) -> OperatorFunction:
             f"{f.name_in()} of sizes {[f.size1_in(i) for i in range(f.n_in())]}"
         )
     if parametric:
-        params = np.asarray(model.parameter_vector(), dtype=float).reshape(-1)
-        if params.size != f.numel_in(2) or not np.all(np.isfinite(params)):
-            raise ValidationError(
-                f"model: parameter_vector() has {params.size} values (finite: "
-                f"{bool(np.all(np.isfinite(params)))}), its parametric function takes {f.numel_in(2)}"
-            )
+        params = _parameters(model, f)
         structure = model.casadi_structure() if callable(getattr(model, "casadi_structure", None)) else None
     else:
         x, g, p = ca.SX.sym("x", d), ca.SX.sym("g", d), ca.SX.sym("p", 0)
@@ -134,14 +158,28 @@ class OperatorDynamics:
     """
 
     def __init__(self, model: Any, n_steps: int, dt: float) -> None:
-        op = operator_function(model)
         self.n_axes = d = _n_axes(model)
         self.n_steps = int(n_steps)
         self.dt = float(dt)
-        self.parameters = op.parameters
-        self.structure = op.structure
-        self.terms = op.function
-        f = op.function
+        # a parametric model's functions are built once per structure, horizon and step
+        self.key = _cache_key(model, self.n_steps, self.dt)
+        kept = _ROLLOUTS.lookup(self.key)
+        if kept is not None:
+            self.terms, self.function, self.structure = kept
+            self.parameters = _parameters(model, self.terms)
+        else:
+            op = operator_function(model)
+            self.parameters, self.structure, self.terms = op.parameters, op.structure, op.function
+            self.function = self._rollout_function(op.function, d)
+            if op.structure is None:  # coefficients built in: nothing to share
+                self.key = None
+            _ROLLOUTS.store(self.key, (self.terms, self.function, self.structure))
+        self._buffer = None
+        self._last_model: Any = None  # parameters_for's last model and whether its structure matched
+        self._last_match = False
+        self._matched: Any = None  # a structure object found equal to ours (snapshots share one)
+
+    def _rollout_function(self, f: Any, d: int) -> Any:
         x0, g = ca.SX.sym("x0", d), ca.SX.sym("g", d)
         p = ca.SX.sym("p", f.numel_in(2))
         # one step as its own function: the drift's Jacobian is formed once, symbolically
@@ -158,17 +196,13 @@ class OperatorDynamics:
             mk, vk = step(means[-1], variances[-1], g, p)
             means.append(mk)
             variances.append(vk)
-        self.function = ca.Function(
+        return ca.Function(
             "operator_rollout",
             [x0, g, p],
             [ca.horzcat(*means), ca.horzcat(*variances)],
             ["x0", "g", "p"],
             ["mean", "var"],
         )
-        self._buffer = None
-        self._last_model: Any = None  # parameters_for's last model and whether its structure matched
-        self._last_match = False
-        self._matched: Any = None  # a structure object found equal to ours (snapshots share one)
 
     def parameters_for(self, model: Any) -> np.ndarray | None:
         """``model.parameter_vector()`` when ``model`` shares the built structure, else None.

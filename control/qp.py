@@ -26,6 +26,7 @@ weight is 0), so per step only ``q``, ``l``, ``u`` and ``P``'s values ``Px`` cha
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -35,7 +36,7 @@ from .config import MPCConfig
 
 __all__ = [
     "QPData", "QPStructure", "arbitrated_reference", "assist_points", "assist_radii", "build_qp", "objective",
-    "qp_data", "split_solution", "track_weights", "trusted_hand", "violation",
+    "qp_data", "shared_qp", "split_solution", "track_weights", "trusted_hand", "violation",
 ]  # fmt: skip
 
 
@@ -133,6 +134,27 @@ def build_qp(config: MPCConfig) -> QPStructure:
         slice(0, d), slice(nd, nd + d), slice(5 * nd, 5 * nd + d), config.goal_weight, S, shift_index,
         leading,
     )  # fmt: skip
+
+
+def shared_qp(config: MPCConfig) -> QPStructure:
+    """:func:`build_qp`'s structure for ``config``, built once per configuration (a few
+    milliseconds of sparse assembly) with every array read-only, so the MPCs of one
+    configuration share it."""
+    try:
+        return _shared_qp(config)
+    except TypeError:  # a configuration that cannot be hashed: its own
+        return build_qp(config)
+
+
+@functools.lru_cache(maxsize=32)
+def _shared_qp(config: MPCConfig) -> QPStructure:
+    qp = build_qp(config)
+    for value in qp:
+        arrays = (value.data, value.indices, value.indptr) if sp.issparse(value) else (value,)
+        for arr in arrays:
+            if isinstance(arr, np.ndarray):
+                arr.flags.writeable = False
+    return qp
 
 
 def track_weights(var: np.ndarray, config: MPCConfig) -> np.ndarray:

@@ -38,6 +38,7 @@ import casadi as ca
 import numpy as np
 
 from .config import MPCConfig
+from .function_cache import FunctionCache
 from .limits import SANE_MAGNITUDE
 from .native import native_function
 from .operator_dynamics import OperatorDynamics
@@ -77,6 +78,86 @@ class _Bound:
             self._buffer.set_res(i, memoryview(arr))
 
 
+class _Functions(NamedTuple):
+    prepare: Any
+    check: Any
+    native: bool
+    reason: str
+
+
+# (operator structure key, config) -> the built functions (immutable: shared, own buffers each)
+_FUNCTIONS = FunctionCache()
+
+
+def _build(dynamics: OperatorDynamics, qp: QPStructure, config: MPCConfig) -> _Functions:
+    """``prepare`` (native when it can be) and ``check`` for one operator and configuration."""
+    d, n = config.n_axes, config.horizon
+    nd, n_p = n * d, dynamics.parameters.size
+    sym = ca.SX.sym
+    h, g, p, mse = sym("h", d), sym("g", d), sym("p", n_p), sym("mse", d, n)
+    alpha, goal, a_prev = sym("alpha"), sym("goal", d), sym("a_prev", d)
+    p0, v0 = sym("p0", d), sym("v0", d)
+    mean, var = dynamics.function(h, g, p)  # (D, N+1): column-major, so C-ordered (N+1, D)
+    m1, v1 = mean[:, 1:], var[:, 1:]
+    s = config.track_var_scale
+    tau = s / (s + ca.fmax(v1, mse))
+    # zero from the first step whose mean leaves the box (a running product of "inside")
+    lo, hi = ca.DM(config.workspace_lo), ca.DM(config.workspace_hi)
+    keep, cols = 1, []
+    for k in range(n):
+        out = ca.logic_or(m1[:, k] < lo, m1[:, k] > hi)
+        keep = keep * (ca.sum1(out) == 0)
+        cols.append(tau[:, k] * keep)
+    tau = ca.horzcat(*cols)
+    hh = ca.repmat(h, 1, n)
+    target = hh + tau * (m1 - hh)
+    # the arbitrated reference (qp.arbitrated_reference), alpha > 0 toward ``goal``
+    w, aq = config.track_weight, alpha * config.goal_weight
+    step = ca.repmat(goal, 1, n) - target
+    radius = assist_radii(config)
+    if not np.isfinite(radius[0]):
+        scale = ca.repmat(aq / (w + aq), 1, n)
+    else:
+        dist = ca.sqrt(ca.sum1(step * step))  # (1, N)
+        pull = ca.fmin(dist, ca.fmax(ca.DM(radius).T, 2.0 * config.assist_snap - dist))
+        scale = (aq / (w + aq)) * pull / ca.fmax(dist, 1e-300)
+    ref = ca.if_else(alpha > 0, target + ca.repmat(scale, d, 1) * step, target)
+    # the QP's vectors (qp.qp_data with alpha 0: the reference carries the goal)
+    wt = w * ref
+    a_prev_s = qp.dt**2 * a_prev
+    zeros = ca.SX.zeros
+    q = ca.vertcat(-2.0 * ca.vec(wt), zeros(nd), -2.0 * qp.jerk_weight * a_prev_s, zeros(nd - d))
+    c = ca.dot(ca.vec(wt), ca.vec(ref)) + qp.jerk_weight * ca.dot(a_prev_s, a_prev_s)
+    lv, uv = ca.SX(ca.DM(qp.l)), ca.SX(ca.DM(qp.u))
+    first = p0 + qp.dt * v0
+    j0 = qp.row_j0.start
+    for b in (lv, uv):
+        b[0:d] = first
+        b[nd : nd + d] = v0
+    lv[j0 : j0 + d] = ca.DM(qp.l[j0 : j0 + d]) + a_prev
+    uv[j0 : j0 + d] = ca.DM(qp.u[j0 : j0 + d]) + a_prev
+    ok = ca.logic_and(all_sane(mean), all_sane(var))
+    prepare = ca.Function(
+        "mpc_prepare", [h, g, p, mse, alpha, goal, p0, v0, a_prev], [mean, var, ok, q, lv, uv, c, ref]
+    )
+    m, nz = qp.A.shape
+    if config.native_code:
+        build = native_function(prepare)
+        prepare, native, reason = build.function, build.native, build.reason
+    else:
+        native, reason = False, "MPCConfig.native_code is False"
+    # the solution's check (qp.violation, qp.split_solution)
+    # (MX: the sparse product is one node, not an instruction per non-zero of A)
+    mx = ca.MX.sym
+    z, lz, uz, p0m = mx("z", nz), mx("l", m), mx("u", m), mx("p0", d)
+    az = ca.mtimes(ca.DM(qp.A), z)
+    viol = ca.fmax(ca.mmax(ca.fmax(lz - az, az - uz)), 0.0)
+    plan = ca.horzcat(p0m, ca.reshape(z[qp.p_slice.start : qp.p_slice.stop], d, n))
+    accels = ca.reshape(z[qp.a_slice.start : qp.a_slice.stop], d, n) / qp.dt**2
+    check = ca.Function("mpc_check", [z, lz, uz, p0m], [all_sane(z), viol, plan, accels])
+    return _Functions(prepare, check, native, reason)
+
+
 class StepFunctions:
     """``prepare`` and ``check`` for one MPC (module docstring); requires ``config.fixed_hessian``.
 
@@ -96,77 +177,18 @@ class StepFunctions:
         self, dynamics: OperatorDynamics, qp: QPStructure, config: MPCConfig, Px: np.ndarray
     ) -> None:
         d, n = config.n_axes, config.horizon
-        nd, n_p = n * d, dynamics.parameters.size
-        self._Px = Px
-        sym = ca.SX.sym
-        h, g, p, mse = sym("h", d), sym("g", d), sym("p", n_p), sym("mse", d, n)
-        alpha, goal, a_prev = sym("alpha"), sym("goal", d), sym("a_prev", d)
-        p0, v0 = sym("p0", d), sym("v0", d)
-        mean, var = dynamics.function(h, g, p)  # (D, N+1): column-major, so C-ordered (N+1, D)
-        m1, v1 = mean[:, 1:], var[:, 1:]
-        s = config.track_var_scale
-        tau = s / (s + ca.fmax(v1, mse))
-        # zero from the first step whose mean leaves the box (a running product of "inside")
-        lo, hi = ca.DM(config.workspace_lo), ca.DM(config.workspace_hi)
-        keep, cols = 1, []
-        for k in range(n):
-            out = ca.logic_or(m1[:, k] < lo, m1[:, k] > hi)
-            keep = keep * (ca.sum1(out) == 0)
-            cols.append(tau[:, k] * keep)
-        tau = ca.horzcat(*cols)
-        hh = ca.repmat(h, 1, n)
-        target = hh + tau * (m1 - hh)
-        # the arbitrated reference (qp.arbitrated_reference), alpha > 0 toward ``goal``
-        w, aq = config.track_weight, alpha * config.goal_weight
-        step = ca.repmat(goal, 1, n) - target
-        radius = assist_radii(config)
-        if not np.isfinite(radius[0]):
-            scale = ca.repmat(aq / (w + aq), 1, n)
-        else:
-            dist = ca.sqrt(ca.sum1(step * step))  # (1, N)
-            pull = ca.fmin(dist, ca.fmax(ca.DM(radius).T, 2.0 * config.assist_snap - dist))
-            scale = (aq / (w + aq)) * pull / ca.fmax(dist, 1e-300)
-        ref = ca.if_else(alpha > 0, target + ca.repmat(scale, d, 1) * step, target)
-        # the QP's vectors (qp.qp_data with alpha 0: the reference carries the goal)
-        wt = w * ref
-        a_prev_s = qp.dt**2 * a_prev
-        zeros = ca.SX.zeros
-        q = ca.vertcat(-2.0 * ca.vec(wt), zeros(nd), -2.0 * qp.jerk_weight * a_prev_s, zeros(nd - d))
-        c = ca.dot(ca.vec(wt), ca.vec(ref)) + qp.jerk_weight * ca.dot(a_prev_s, a_prev_s)
-        lv, uv = ca.SX(ca.DM(qp.l)), ca.SX(ca.DM(qp.u))
-        first = p0 + qp.dt * v0
-        j0 = qp.row_j0.start
-        for b in (lv, uv):
-            b[0:d] = first
-            b[nd : nd + d] = v0
-        lv[j0 : j0 + d] = ca.DM(qp.l[j0 : j0 + d]) + a_prev
-        uv[j0 : j0 + d] = ca.DM(qp.u[j0 : j0 + d]) + a_prev
-        ok = ca.logic_and(all_sane(mean), all_sane(var))
-        prepare = ca.Function(
-            "mpc_prepare", [h, g, p, mse, alpha, goal, p0, v0, a_prev], [mean, var, ok, q, lv, uv, c, ref]
-        )
         m, nz = qp.A.shape
-        if config.native_code:
-            build = native_function(prepare)
-            prepare = build.function
-            self.native, self.native_reason = build.native, build.reason
-        else:
-            self.native, self.native_reason = False, "MPCConfig.native_code is False"
+        self._Px = Px
+        # built once per operator structure and configuration (qp is the configuration's)
+        key = None if dynamics.key is None else (dynamics.key, config)
+        built = _FUNCTIONS.get(key, lambda: _build(dynamics, qp, config))
+        self.native, self.native_reason = built.native, built.reason
         self._prepare = _Bound(
-            prepare,
-            [(d,), (d,), (n_p,), (n, d), (1,), (d,), (d,), (d,), (d,)],
+            built.prepare,
+            [(d,), (d,), (dynamics.parameters.size,), (n, d), (1,), (d,), (d,), (d,), (d,)],
             [(n + 1, d), (n + 1, d), (1,), (nz,), (m,), (m,), (1,), (n, d)],
         )
-        # the solution's check (qp.violation, qp.split_solution)
-        # (MX: the sparse product is one node, not an instruction per non-zero of A)
-        mx = ca.MX.sym
-        z, lz, uz, p0m = mx("z", nz), mx("l", m), mx("u", m), mx("p0", d)
-        az = ca.mtimes(ca.DM(qp.A), z)
-        viol = ca.fmax(ca.mmax(ca.fmax(lz - az, az - uz)), 0.0)
-        plan = ca.horzcat(p0m, ca.reshape(z[qp.p_slice.start : qp.p_slice.stop], d, n))
-        accels = ca.reshape(z[qp.a_slice.start : qp.a_slice.stop], d, n) / qp.dt**2
-        check = ca.Function("mpc_check", [z, lz, uz, p0m], [all_sane(z), viol, plan, accels])
-        self._check = _Bound(check, [(nz,), (m,), (m,), (d,)], [(1,), (1,), (n + 1, d), (n, d)])
+        self._check = _Bound(built.check, [(nz,), (m,), (m,), (d,)], [(1,), (1,), (n + 1, d), (n, d)])
 
     def prepare(
         self,

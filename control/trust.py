@@ -26,10 +26,12 @@ the reference and takes every other case.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from .config import MPCConfig
+from .function_cache import FunctionCache
 from .native import native_function
 
 __all__ = ["RolloutTrust"]
@@ -143,6 +145,27 @@ class RolloutTrust:
         return tau
 
 
+def _score_function(n: int, d: int, dt: float, rate: float, prior: float) -> Any:
+    """``trust_score(t, hand, times, due, mse) -> (regular, rows)``: the regular case of
+    :meth:`RolloutTrust.observe` on the rollouts' times (N,) and due means (N, D) by age."""
+    import casadi as ca
+
+    sym = ca.SX.sym
+    t, hand = sym("t"), sym("hand", d)
+    times, due = sym("times", n), sym("due", d, n)  # column-major (D, N): C-ordered (N, D)
+    mse = sym("mse", d, n)
+    ages = ca.DM(np.arange(1.0, n + 1.0))
+    # numpy's |(t - t_k) / dt - k| < 1/4 for every k, element by element
+    regular = ca.sum1(ca.fabs((t - times) / dt - ages) < 0.25) == n
+    err = ca.repmat(hand, 1, n) - due
+    rows = mse + rate * (ca.fmin(err * err, prior) - mse)
+    return ca.Function("trust_score", [t, hand, times, due, mse], [regular, rows])
+
+
+# (N, D, dt, rate, prior) -> the native build of the scorer
+_SCORERS = FunctionCache()
+
+
 class _NativeScorer:
     """The regular case of :meth:`RolloutTrust.observe` as one native function: ``score(t, hand,
     next)`` updates the trust's errors in place and returns True when every stored rollout is
@@ -150,22 +173,9 @@ class _NativeScorer:
     are gathered by precomputed flat indices per ring position (one ``take`` each)."""
 
     def __init__(self, trust: RolloutTrust, config: MPCConfig) -> None:
-        import casadi as ca
-
-        n, d, dt = trust.n, trust.d, trust.dt
-        sym = ca.SX.sym
-        t, hand = sym("t"), sym("hand", d)
-        times, due = sym("times", n), sym("due", d, n)  # column-major (D, N): C-ordered (N, D)
-        mse = sym("mse", d, n)
-        regular, rows = 1, []
-        for k in range(1, n + 1):
-            # numpy's |(t - t_k) / dt - k| < 1/4, element by element
-            regular = regular * (ca.fabs((t - times[k - 1]) / dt - float(k)) < 0.25)
-            err = hand - due[:, k - 1]
-            old = mse[:, k - 1]
-            rows.append(old + trust.rate * (ca.fmin(err * err, trust.prior) - old))
-        f = ca.Function("trust_score", [t, hand, times, due, mse], [regular, ca.horzcat(*rows)])
-        build = native_function(f)
+        n, d = trust.n, trust.d
+        key = (n, d, trust.dt, trust.rate, trust.prior)
+        build = _SCORERS.get(key, lambda: native_function(_score_function(*key)))
         self.native, self.reason = build.native, build.reason
         # per ring position: the slots of the rollouts made 1..N samples ago, and the flat
         # indices of their due means (slot s, step k: s * (N+1) * D + k * D + j)

@@ -9,8 +9,10 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
-from psychic.control import MPCConfig, SharedControlMPC
+from psychic.control import MPCConfig, SharedControlMPC, step_functions
 from psychic.control import native as native_mod
+from psychic.control import trust as trust_mod
+from psychic.control.function_cache import FunctionCache
 from psychic.control.native import cache_dir, find_compiler, library_name, native_function
 from psychic.control.step_functions import StepFunctions
 
@@ -22,10 +24,14 @@ D, N = 3, 20
 
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
-    """A private, empty cache and no library loaded in this process yet."""
+    """A private, empty cache, no library loaded in this process yet and no built function kept."""
     path = tmp_path / "cache"
     monkeypatch.setenv("PSYCHIC_CACHE_DIR", str(path))
     monkeypatch.setattr(native_mod, "_LOADED", {})
+    for module in (step_functions, trust_mod):
+        for name in ("_FUNCTIONS", "_SCORERS"):
+            if hasattr(module, name):
+                monkeypatch.setattr(module, name, FunctionCache())
     return path
 
 
