@@ -142,3 +142,46 @@ def test_a_plain_export_works_with_baked_in_coefficients(sindy, two_goal):
 def test_config_axes_must_match_the_model(sindy):
     with pytest.raises(psychic.ValidationError, match="n_axes"):
         SharedControlMPC(sindy, psychic.control.MPCConfig(n_axes=2))
+
+
+class _PlainWithStructure(_PlainOnly):
+    """Coefficients baked in, yet a structure key like the parametric model's: never shared."""
+
+    def casadi_structure(self):
+        return self._m.casadi_structure()
+
+
+def test_built_functions_are_shared_by_structure_and_never_for_baked_in_coefficients(
+    sindy, two_goal, online_beliefs
+):
+    from psychic.control import MPCConfig
+    from psychic.control import step_functions as sf
+
+    cfg = MPCConfig()
+    a, b = (SharedControlMPC(online_beliefs[k].model, cfg) for k in (40, 90))
+    assert a.dynamics.function is b.dynamics.function and a.qp is b.qp  # one structure, one config
+    assert not a.qp.l.flags.writeable and not a.qp.A.data.flags.writeable
+    # what a shared function computes is what a freshly built one computes
+    kept = sf._FUNCTIONS
+    try:
+        sf._FUNCTIONS = type(kept)()
+        fresh = SharedControlMPC(online_beliefs[90].model, cfg)
+    finally:
+        sf._FUNCTIONS = kept
+    x = np.concatenate([two_goal.trajectory.x[0], np.zeros(3)])
+    for k in range(60, 120):
+        u, v = (
+            m.step(x, two_goal.trajectory.x[k], online_beliefs[k], two_goal.trajectory.t[k])
+            for m in (b, fresh)
+        )
+        np.testing.assert_array_equal(u.u, v.u)
+        np.testing.assert_array_equal(u.plan, v.plan)
+    # baked-in coefficients: each model its own rollout, even under an equal structure key
+    x0, g = two_goal.trajectory.x[3], two_goal.trajectory.goals[0]
+    first = OperatorDynamics(_PlainWithStructure(sindy), N, DT)
+    other_model = online_beliefs[90].model
+    second = OperatorDynamics(_PlainWithStructure(other_model), N, DT)
+    assert first.key is None and second.key is None and first.function is not second.function
+    np.testing.assert_allclose(second.rollout(x0, g)[0], other_model.rollout(x0, g, N, DT).mean, atol=1e-10)
+    np.testing.assert_allclose(first.rollout(x0, g)[0], sindy.rollout(x0, g, N, DT).mean, atol=1e-10)
+    assert np.max(np.abs(first.rollout(x0, g)[0] - second.rollout(x0, g)[0])) > 1e-4
