@@ -21,6 +21,7 @@ OSQP facts this adapter handles so nothing else has to:
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -85,7 +86,8 @@ class OSQPSolver:
         same_p = data.Px is self._Px_kept or (
             data.Px.shape == self._Px.shape and bool((data.Px == self._Px).all())
         )
-        finite = bool(np.isfinite(data.q).all() and (data.l <= data.u).all())
+        # q finite (its sum of squares is: NaN and inf propagate), l <= u everywhere (NaN fails)
+        finite = math.isfinite(np.vdot(data.q, data.q)) and np.count_nonzero(data.l <= data.u) == data.l.size
         if not (finite and (same_p or np.isfinite(data.Px).all())):
             return False
         if same_p and self._ext is not None:
