@@ -15,6 +15,7 @@ directory) and into the error message.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, NamedTuple
@@ -179,12 +180,14 @@ class Physics:
         u = np.asarray(u, dtype=float)
         if u.shape != (3,):
             raise ValidationError(f"u: expected an acceleration of shape (3,), got {u.shape}")
-        if not np.all(np.isfinite(u)):
+        values = u.tolist()
+        ok = all(-MAX_ACCELERATION <= a <= MAX_ACCELERATION for a in values)  # NaN fails
+        if not ok and not all(map(math.isfinite, values)):
             raise SimulationError(
                 f"u: non-finite acceleration command {u.tolist()} at t = {self.time:.3f} s "
                 f"(control period {self.n_periods}); it was not applied"
             )
-        if np.max(np.abs(u)) > MAX_ACCELERATION:
+        if not ok:
             raise SimulationError(
                 f"u: acceleration command {u.tolist()} m/s² exceeds {MAX_ACCELERATION} m/s² at "
                 f"t = {self.time:.3f} s (control period {self.n_periods}); it was not applied"
@@ -217,8 +220,13 @@ class Physics:
         """
         d = self.data
         qpos, qvel = d.qpos, d.qvel
-        # NaN fails both comparisons: one test per array covers finiteness and magnitude.
-        if not messages and np.abs(qvel).max() <= _MAX_SPEED and np.abs(qpos).max() <= _MAX_POSITION:
+        # NaN fails both comparisons: one test per entry covers finiteness and magnitude (a few
+        # entries: Python floats cost less than two numpy reductions)
+        if (
+            not messages
+            and all(-_MAX_SPEED <= w <= _MAX_SPEED for w in qvel.tolist())
+            and all(-_MAX_POSITION <= q <= _MAX_POSITION for q in qpos.tolist())
+        ):
             return
         finite = bool(np.isfinite(qpos).all() and np.isfinite(qvel).all())
         self.faulted = True
