@@ -87,10 +87,11 @@ class MPCConfig:
         changes with alpha). Both have the same minimiser up to the scale of the position
         terms against R and S (:func:`~psychic.control.qp.arbitrated_reference`).
     native_code : bool
-        With ``fixed_hessian``: True runs the step's main function (rollout to QP vectors) as C
-        that CasADi generates, built once by the machine's C compiler and cached
-        (:mod:`psychic.control.native`; the same bits, about 4x faster than CasADi's virtual
-        machine), when a compiler is found; False, or no compiler, evaluates it on the VM.
+        True runs the step's main function (rollout to QP vectors, with ``fixed_hessian``) and the
+        trust's scoring of regular samples as C that CasADi generates, built once by the
+        machine's C compiler and cached (:mod:`psychic.control.native`; the same bits, about
+        3.5x faster than CasADi's virtual machine for the main function), when a compiler is
+        found; False, or no compiler, evaluates them on the VM and in numpy.
     accel_weight, jerk_weight : float
         R and S: ``R ||a_k||²`` and ``S ||a_k - a_{k-1}||²`` ((s²/m)²).
     alpha_max : float

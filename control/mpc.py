@@ -153,8 +153,13 @@ class SharedControlMPC(Controller):
     @property
     def native(self) -> bool:
         """Whether the step's rollout-to-QP function runs as native code (``MPCConfig.native_code``;
-        :attr:`~psychic.control.step_functions.StepFunctions.native_reason` says why not)."""
+        :attr:`native_reason` says why not)."""
         return self._fast is not None and self._fast.native
+
+    @property
+    def native_reason(self) -> str:
+        """Why the step's main function is not native code ("" when it is)."""
+        return "fixed_hessian is False (the numpy path)" if self._fast is None else self._fast.native_reason
 
     @property
     def solver(self) -> OSQPSolver:

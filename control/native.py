@@ -15,18 +15,24 @@ the same numbers, only slower.
   is evaluated once beside the VM on fixed inputs and used only when all outputs are equal bit
   for bit.
 - **The cache.** Libraries are kept under ``$PSYCHIC_CACHE_DIR`` (default
-  ``$XDG_CACHE_HOME/psychic``, else ``~/.cache/psychic``), in ``casadi-<version>/``, named by a
-  hash of the C source, the compiler and its flags: a function is built once per machine, and
-  two processes building the same one write to their own temporary files, then rename. The
-  directory is created private (mode 0700); one that another user owns or may write to is not
-  used, since loading a library runs its code.
+  ``$XDG_CACHE_HOME/psychic`` when that is an absolute path, else ``~/.cache/psychic``), in
+  ``casadi-<version>/``, named by a hash of the function's serialisation, the compiler and its
+  flags: a function is built once per machine, and two processes building the same one write to
+  their own temporary files, then rename. A library that cannot be loaded or does not give the
+  VM's bits is built again beside it and renamed over it. Loading a library runs its code, so
+  the directory is created private (mode 0700), and it is not used when it, or any directory
+  above it, belongs to another user (root aside) or may be written by others (a sticky
+  directory such as /tmp aside). Never copy over a cache file in place: a process that has it
+  loaded would crash; delete it or let it be renamed over.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import shlex
 import shutil
+import stat
 import subprocess
 import tempfile
 from pathlib import Path
@@ -38,9 +44,10 @@ __all__ = ["FLAGS", "NativeBuild", "cache_dir", "find_compiler", "library_name",
 
 #: The compiler flags: -O1 builds in about half the time of -O2 for the same speed, to within
 #: 15 %, on the MPC's functions; -ffp-contract=off keeps the VM's rounding (module docstring).
-FLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
+FLAGS = ("-std=gnu99", "-O1", "-ffp-contract=off", "-fPIC", "-shared")
 
-_TIMEOUT_S = 300.0
+#: A compiler that has not finished by then (a hung wrapper) is given up on: the VM is used.
+_TIMEOUT_S = 60.0
 
 # the libraries loaded in this process, by path: a function built again is not loaded again
 # (each caller evaluates it through its own buffer)
@@ -58,45 +65,69 @@ class NativeBuild(NamedTuple):
 
 
 def cache_dir() -> Path:
-    """Where built libraries are kept (module docstring); not created here."""
+    """Where built libraries are kept (module docstring); not created here.
+
+    Raises RuntimeError when neither ``$PSYCHIC_CACHE_DIR`` nor an absolute
+    ``$XDG_CACHE_HOME`` is set and the home directory cannot be determined.
+    """
     base = os.environ.get("PSYCHIC_CACHE_DIR")
     if base:
         return Path(base)
     xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "psychic"
+    if xdg and os.path.isabs(xdg):  # a relative value is ignored, as the XDG specification says
+        return Path(xdg) / "psychic"
+    return Path.home() / ".cache" / "psychic"
 
 
-def find_compiler() -> str | None:
-    """The C compiler: ``$CC`` when set (and found), else the first of cc, gcc, clang on PATH."""
+def find_compiler() -> list[str] | None:
+    """The C compiler as a command: ``$CC`` when set (split like a shell word list, its first word
+    found on PATH; e.g. ``ccache gcc``), else the first of cc, gcc, clang on PATH; None when none
+    is found."""
     cc = os.environ.get("CC")
     if cc:
-        return shutil.which(cc)
+        try:
+            words = shlex.split(cc)
+        except ValueError:
+            return None
+        found = shutil.which(words[0]) if words else None
+        return [found, *words[1:]] if found else None
     for name in ("cc", "gcc", "clang"):
         found = shutil.which(name)
         if found:
-            return found
+            return [found]
     return None
 
 
-def library_name(f: Any, compiler: str) -> str:
+def library_name(f: Any, compiler: list[str]) -> str:
     """The file name of ``f``'s library in the cache: its name and a hash of its serialisation
-    (a third of the cost of generating its C, which only a build needs), the compiler and the
-    flags."""
-    text = "\0".join([f.serialize(), compiler, *FLAGS])
+    (a third of the cost of generating its C, which only a build needs), the compiler command and
+    the flags."""
+    text = "\0".join([f.serialize(), *compiler, *FLAGS])
     return f"{f.name()}-{hashlib.sha256(text.encode()).hexdigest()[:32]}.so"
 
 
 def _private_dir(path: Path) -> str:
-    """Create ``path`` (0700); "" when it is ours and no one else may write to it, else why not."""
+    """Create ``path`` (0700); "" when it and every directory above it are safe to load code
+    from (module docstring), else why not."""
     try:
         path.mkdir(mode=0o700, parents=True, exist_ok=True)
         st = path.stat()
     except OSError as exc:
         return f"cache directory {path} not usable ({exc.strerror or exc})"
-    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    if uid is not None and st.st_uid != uid:
         return f"cache directory {path} belongs to another user"
     if st.st_mode & 0o022:
         return f"cache directory {path} is writable by others"
+    for above in path.resolve().parents:
+        try:
+            up = above.stat()
+        except OSError as exc:
+            return f"cache directory {path}: {above} not readable ({exc.strerror or exc})"
+        if uid is not None and up.st_uid not in (uid, 0):
+            return f"cache directory {path}: {above} belongs to another user"
+        if up.st_mode & 0o022 and not up.st_mode & stat.S_ISVTX:
+            return f"cache directory {path}: {above} is writable by others"
     return ""
 
 
@@ -126,16 +157,20 @@ def _same_outputs(a: Any, b: Any) -> bool:
 def native_function(f: Any) -> NativeBuild:
     """``f`` (a ``casadi.Function``) as native code when it can be built here (module docstring).
 
-    Never raises for a missing compiler, a failed build or an unusable cache: the result then
-    holds ``f`` itself and the reason.
+    Never raises for a missing or failing compiler, an unusable cache or a bad library: the
+    result then holds ``f`` itself and the reason.
     """
     import casadi as ca
 
     compiler = find_compiler()
     if compiler is None:
-        return NativeBuild(f, False, "no C compiler found (CC, cc, gcc, clang)", None)
-    name = f.name()
-    directory = cache_dir() / f"casadi-{ca.__version__}"
+        cc = os.environ.get("CC")
+        where = f"CC={cc!r} not found" if cc else "none of cc, gcc, clang on PATH"
+        return NativeBuild(f, False, f"no C compiler found ({where})", None)
+    try:
+        directory = cache_dir() / f"casadi-{ca.__version__}"
+    except RuntimeError as exc:
+        return NativeBuild(f, False, f"no cache directory ({exc})", None)
     problem = _private_dir(directory)
     if problem:
         return NativeBuild(f, False, problem, None)
@@ -143,45 +178,84 @@ def native_function(f: Any) -> NativeBuild:
     known = _LOADED.get(str(library))
     if known is not None:
         return known
-    if not library.exists():
-        gen = ca.CodeGenerator(f"{name}.c")
-        gen.add(f)
-        problem = _build(gen.dump(), compiler, directory, library)
-        if problem:
-            return NativeBuild(f, False, problem, None)
+    name = f.name()
+    source: list[str] = []  # generated on the first build only
+
+    def build(target: Path) -> str:
+        if not source:
+            gen = ca.CodeGenerator(f"{name}.c")
+            gen.add(f)
+            source.append(gen.dump())
+        return _build(source[0], compiler, directory, target)
+
+    problem = build(library) if not library.exists() else ""
+    if problem:
+        return NativeBuild(f, False, problem, None)
+    loaded, problem = _load(ca, name, library, f)
+    if problem:
+        # a damaged or foreign file: built again under a new name (a path this process has
+        # loaded is not read again), then renamed over the old one for the next process
+        fresh = library.with_name(f"{library.stem}.{os.getpid()}.{id(f):x}.so")
+        again = build(fresh)
+        if again:
+            return NativeBuild(f, False, f"{problem}; building it again failed: {again}", None)
+        loaded, again = _load(ca, name, fresh, f)
+        if again:
+            _unlink(fresh)
+            return NativeBuild(f, False, f"{problem}; built again: {again}", None)
+        try:
+            os.replace(fresh, library)
+        except OSError:
+            pass  # this process keeps the fresh file loaded; the next tries again
+    result = _LOADED[str(library)] = NativeBuild(loaded, True, "", library)
+    return result
+
+
+def _load(ca: Any, name: str, library: Path, f: Any) -> tuple[Any, str]:
+    """The function ``name`` of ``library`` and "" when it gives ``f``'s bits, else (None, why)."""
     try:
         loaded = ca.external(name, str(library))
     except RuntimeError as exc:
-        return NativeBuild(f, False, f"{library} could not be loaded ({str(exc).splitlines()[0]})", None)
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        return None, f"{library} could not be loaded ({lines[-1] if lines else 'no message'})"
     if not _same_outputs(f, loaded):
-        return NativeBuild(f, False, f"{library} does not give the CasADi VM's values", None)
-    build = _LOADED[str(library)] = NativeBuild(loaded, True, "", library)
-    return build
+        return None, f"{library} does not give the CasADi VM's values"
+    return loaded, ""
 
 
-def _build(source: str, compiler: str, directory: Path, library: Path) -> str:
-    """Compile ``source`` into ``library`` (through temporary files renamed at the end); "" on
-    success, else why it failed."""
-    fd, c_path = tempfile.mkstemp(suffix=".c", dir=directory)
-    so_path = c_path[:-2] + ".so"
+def _unlink(path: str | Path) -> None:
     try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def _build(source: str, compiler: list[str], directory: Path, library: Path) -> str:
+    """Compile ``source`` into ``library`` (through temporary files renamed at the end); "" on
+    success, else why it failed. Never raises."""
+    c_path = so_path = None
+    try:
+        fd, c_path = tempfile.mkstemp(suffix=".c", dir=directory)
+        so_path = c_path[:-2] + ".so"
         with os.fdopen(fd, "w") as fh:
             fh.write(source)
         try:
             done = subprocess.run(
-                [compiler, *FLAGS, c_path, "-o", so_path, "-lm"],
+                [*compiler, *FLAGS, c_path, "-o", so_path, "-lm"],
                 capture_output=True, text=True, timeout=_TIMEOUT_S, check=False,
             )  # fmt: skip
-        except (OSError, subprocess.TimeoutExpired) as exc:
-            return f"the C compiler {compiler} did not run ({exc})"
+        except (OSError, subprocess.SubprocessError) as exc:
+            return f"the C compiler {compiler[0]} did not run ({exc})"
         if done.returncode != 0:
             first = (done.stderr.strip().splitlines() or ["no message"])[0]
-            return f"the C compiler {compiler} failed ({first})"
+            return f"the C compiler {compiler[0]} failed ({first})"
+        if not os.path.isfile(so_path):
+            return f"the C compiler {compiler[0]} wrote no library"
         os.replace(so_path, library)
         return ""
+    except OSError as exc:
+        return f"cache directory {directory} not writable ({exc.strerror or exc})"
     finally:
         for path in (c_path, so_path):
-            try:
-                os.unlink(path)
-            except FileNotFoundError:
-                pass
+            if path is not None:
+                _unlink(path)

@@ -164,6 +164,8 @@ class OperatorDynamics:
         # a parametric model's functions are built once per structure, horizon and step
         self.key = _cache_key(model, self.n_steps, self.dt)
         kept = _ROLLOUTS.lookup(self.key)
+        if kept is not None and np.size(model.parameter_vector()) != kept[0].numel_in(2):
+            kept = None  # a structure key that does not determine the function: built afresh
         if kept is not None:
             self.terms, self.function, self.structure = kept
             self.parameters = _parameters(model, self.terms)
@@ -177,7 +179,7 @@ class OperatorDynamics:
         self._buffer = None
         self._last_model: Any = None  # parameters_for's last model and whether its structure matched
         self._last_match = False
-        self._matched: Any = None  # a structure object found equal to ours (snapshots share one)
+        self._matched: Any = self.structure  # a structure object found equal to ours (snapshots share one)
 
     def _rollout_function(self, f: Any, d: int) -> Any:
         x0, g = ca.SX.sym("x0", d), ca.SX.sym("g", d)
@@ -217,7 +219,9 @@ class OperatorDynamics:
             if model is not self._last_model:
                 structure = model.casadi_structure()
                 # the snapshots of one stream share one structure object: compared once
-                self._last_match = structure is self._matched or bool(structure == self.structure)
+                self._last_match = structure is not None and (
+                    structure is self._matched or bool(structure == self.structure)
+                )
                 if self._last_match:
                     self._matched = structure
                 self._last_model = model

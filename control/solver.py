@@ -47,6 +47,12 @@ class SolveResult(NamedTuple):
     run_time: float
 
 
+def _vectors_valid(data: QPData) -> bool:
+    """``q`` finite (its sum of squares: NaN and inf propagate) and ``l <= u`` everywhere (NaN
+    fails the comparison)."""
+    return math.isfinite(np.vdot(data.q, data.q)) and np.count_nonzero(data.l <= data.u) == data.l.size
+
+
 class OSQPSolver:
     """OSQP set up once on a :class:`~psychic.control.qp.QPStructure`; values updated per step."""
 
@@ -75,9 +81,10 @@ class OSQPSolver:
 
     @staticmethod
     def valid(data: QPData) -> bool:
-        """Finite ``Px`` and ``q``, ``l <= u`` (a NaN bound fails the comparison): what OSQP
-        does not check, or checks and then ignores."""
-        return bool(np.isfinite(data.Px).all() and np.isfinite(data.q).all() and (data.l <= data.u).all())
+        """Finite ``Px`` and ``q`` (``q``'s sum of squares finite: beyond 1e154 is not), ``l <= u``
+        (a NaN bound fails the comparison): what OSQP does not check, or checks and then
+        ignores; :meth:`update` refuses the same data."""
+        return bool(np.isfinite(data.Px).all()) and _vectors_valid(data)
 
     def update(self, data: QPData) -> bool:
         """Load ``data``; False (nothing loaded) when it is not :meth:`valid`."""
@@ -86,8 +93,7 @@ class OSQPSolver:
         same_p = data.Px is self._Px_kept or (
             data.Px.shape == self._Px.shape and bool((data.Px == self._Px).all())
         )
-        # q finite (its sum of squares is: NaN and inf propagate), l <= u everywhere (NaN fails)
-        finite = math.isfinite(np.vdot(data.q, data.q)) and np.count_nonzero(data.l <= data.u) == data.l.size
+        finite = _vectors_valid(data)
         if not (finite and (same_p or np.isfinite(data.Px).all())):
             return False
         if same_p and self._ext is not None:

@@ -19,8 +19,8 @@ leaves the box is not tracked beyond it: the operator steers the robot, which ca
 
 Scoring runs on every control step. With ``native=True`` the regular case (every stored rollout
 due at its age: samples at a steady rate) is one native function (:mod:`psychic.control.native`)
-reading the stored rollouts in place, the same IEEE operations as the numpy code, which stays
-the reference and takes every other case.
+on the stored rollouts' times and due means (gathered by precomputed indices), the same IEEE
+operations as the numpy code, which stays the reference and takes every other case.
 """
 
 from __future__ import annotations
@@ -68,15 +68,35 @@ class RolloutTrust:
         # (filled in place by reset: the native scorer reads them where they are)
         self._times = np.full(self.n, np.nan)
         self._means = np.zeros((self.n, self.n + 1, self.d))
-        self._scorer = _NativeScorer(self, config) if native else None
-        if self._scorer is not None and not self._scorer.native:
-            self._scorer = None
+        self._config = config
+        self._scorer: _NativeScorer | None = None
+        self.native_reason = "native=False"
+        if native:
+            self._use_native()
         self.reset()
+
+    def _use_native(self) -> None:
+        scorer = _NativeScorer(self, self._config)
+        self._scorer, self.native_reason = (scorer, "") if scorer.native else (None, scorer.reason)
 
     @property
     def native(self) -> bool:
-        """Whether regular samples are scored by native code."""
+        """Whether regular samples are scored by native code (``native_reason`` says why not)."""
         return self._scorer is not None
+
+    def __getstate__(self) -> dict:
+        """Pickles and copies without the native scorer (bound to this object's arrays); it is
+        formed again for the copy."""
+        state = self.__dict__.copy()
+        state["_scorer"] = None
+        state["_wants_native"] = self._scorer is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        wants = state.pop("_wants_native", False)
+        self.__dict__.update(state)
+        if wants:
+            self._use_native()
 
     def reset(self) -> None:
         """Forget the stored rollouts and the errors (back to the prior)."""
@@ -158,7 +178,9 @@ def _score_function(n: int, d: int, dt: float, rate: float, prior: float) -> Any
     # numpy's |(t - t_k) / dt - k| < 1/4 for every k, element by element
     regular = ca.sum1(ca.fabs((t - times) / dt - ages) < 0.25) == n
     err = ca.repmat(hand, 1, n) - due
-    rows = mse + rate * (ca.fmin(err * err, prior) - mse)
+    e2 = err * err
+    # np.minimum(e2, prior): NaN stays NaN (fmin would give the prior)
+    rows = mse + rate * (ca.if_else(e2 > prior, prior, e2) - mse)
     return ca.Function("trust_score", [t, hand, times, due, mse], [regular, rows])
 
 
@@ -183,7 +205,8 @@ class _NativeScorer:
         steps = trust._ages[None, :, None] * d + np.arange(d)[None, None, :]
         self._slots = slots
         self._flat_due = (slots[:, :, None] * (n + 1) * d + steps).reshape(n, n * d)
-        self._means = trust._means.reshape(-1)  # a view: reset fills the ring in place
+        self._means = trust._means.view()  # a flat view (raises if it would need a copy):
+        self._means.shape = (-1,)  # reset fills the ring in place
         self._times = trust._times
         self._inputs = [np.zeros(1), np.zeros(d), np.zeros(n), np.zeros(n * d)]
         self._regular, self._rows = np.zeros(1), np.zeros((n, d))

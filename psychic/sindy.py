@@ -329,7 +329,10 @@ class SindyOperator(OperatorModel):
         return (
             "sindy",
             self.n_features_in_,
-            tuple((n, tuple(t.powers.tobytes() for t in terms)) for n, terms in self._term_lists()),
+            tuple(
+                (n, tuple((t.powers.shape, t.powers.dtype.str, t.powers.tobytes()) for t in terms))
+                for n, terms in self._term_lists()
+            ),
         )
 
     def _casadi_terms(self, x: Any, g: Any, p: Any) -> Terms:

@@ -17,6 +17,18 @@ def _sim(scenario: str, seed: int, items: tuple) -> object:
     return simulate_operator(scenario, rng=seed, **dict(items))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _native_cache(request, tmp_path_factory):
+    """The native libraries the tests build go to the checkout's pytest cache (kept between
+    runs), never to the user's own cache directory."""
+    cache = getattr(request.config, "cache", None)
+    path = cache.mkdir("psychic-native") if cache is not None else tmp_path_factory.mktemp("psychic-native")
+    patch = pytest.MonkeyPatch()
+    patch.setenv("PSYCHIC_CACHE_DIR", str(path))
+    yield path
+    patch.undo()
+
+
 @pytest.fixture(scope="session")
 def sim():
     """``sim(scenario, seed, **params)``: a cached simulate_operator call."""

@@ -161,13 +161,16 @@ def test_built_functions_are_shared_by_structure_and_never_for_baked_in_coeffici
     a, b = (SharedControlMPC(online_beliefs[k].model, cfg) for k in (40, 90))
     assert a.dynamics.function is b.dynamics.function and a.qp is b.qp  # one structure, one config
     assert not a.qp.l.flags.writeable and not a.qp.A.data.flags.writeable
-    # what a shared function computes is what a freshly built one computes
-    kept = sf._FUNCTIONS
-    try:
-        sf._FUNCTIONS = type(kept)()
-        fresh = SharedControlMPC(online_beliefs[90].model, cfg)
+    # what a shared (native) function computes is what a freshly built VM one computes
+    from psychic.control import operator_dynamics as od
+
+    kept = sf._FUNCTIONS, od._ROLLOUTS
+    try:  # nothing shared: every function built again, and evaluated on CasADi's VM
+        sf._FUNCTIONS, od._ROLLOUTS = type(kept[0])(), type(kept[1])()
+        fresh = SharedControlMPC(online_beliefs[90].model, cfg.replace(native_code=False))
     finally:
-        sf._FUNCTIONS = kept
+        sf._FUNCTIONS, od._ROLLOUTS = kept
+    assert fresh.dynamics.function is not b.dynamics.function
     x = np.concatenate([two_goal.trajectory.x[0], np.zeros(3)])
     for k in range(60, 120):
         u, v = (
@@ -185,3 +188,40 @@ def test_built_functions_are_shared_by_structure_and_never_for_baked_in_coeffici
     np.testing.assert_allclose(second.rollout(x0, g)[0], other_model.rollout(x0, g, N, DT).mean, atol=1e-10)
     np.testing.assert_allclose(first.rollout(x0, g)[0], sindy.rollout(x0, g, N, DT).mean, atol=1e-10)
     assert np.max(np.abs(first.rollout(x0, g)[0] - second.rollout(x0, g)[0])) > 1e-4
+
+
+def test_structure_keys_tell_power_layouts_apart_and_a_size_mismatch_is_built_afresh(two_goal):
+    """Powers of another dtype or shape with the same bytes are another structure; a kept function
+    whose coefficient count differs from the model's is not used; a model whose structure is
+    None is never followed."""
+    s2, lam, jv = np.full(3, 1e-4), np.zeros(3), np.full(3, 1e-4)
+    a = psychic.SindyOperator.from_coefficients(
+        np.array([[1, 0]], dtype=np.int64), np.full((3, 1), -2.0), s2, lam, jv, axes=("x", "y", "z"), degree=1
+    )
+    b = psychic.SindyOperator.from_coefficients(
+        np.array([[1, 0], [0, 0]], dtype=np.int32),
+        np.full((3, 2), -2.0),
+        s2,
+        lam,
+        jv,
+        axes=("x", "y", "z"),
+        degree=1,
+    )
+    assert a.casadi_structure() != b.casadi_structure()
+    da, db = OperatorDynamics(a, N, DT), OperatorDynamics(b, N, DT)
+    assert da.parameters.size != db.parameters.size and da.function is not db.function
+    # a structure key that collides anyway (as the bytes-only key did): b is built for itself
+    b.casadi_structure = a.casadi_structure
+    OperatorDynamics(a, N, DT)
+    dc = OperatorDynamics(b, N, DT)
+    assert dc.parameters.size == b.parameter_vector().size
+    x0, g = two_goal.trajectory.x[3], two_goal.trajectory.goals[0]
+    np.testing.assert_allclose(dc.rollout(x0, g)[0], b.rollout(x0, g, N, DT).mean, atol=1e-10)
+
+    class Unstructured(_PlainWithStructure):
+        def casadi_structure(self):
+            return None
+
+    dyn = OperatorDynamics(a, N, DT)
+    assert dyn.parameters_for(Unstructured(a)) is None
+    np.testing.assert_array_equal(dyn.parameters_for(a), a.parameter_vector())

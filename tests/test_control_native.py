@@ -100,13 +100,13 @@ def test_a_native_mpc_steps_as_the_vm_mpc_along_a_closed_loop(change_of_mind_str
 def test_a_function_is_built_once_and_then_loaded_from_the_cache(cache, tmp_path, monkeypatch):
     log = tmp_path / "calls"
     wrapper = tmp_path / "cc"
-    wrapper.write_text(f'#!/bin/sh\necho run >> "{log}"\nexec "{find_compiler()}" "$@"\n')
+    wrapper.write_text(f'#!/bin/sh\necho run >> "{log}"\nexec "{find_compiler()[0]}" "$@"\n')
     wrapper.chmod(0o755)
     monkeypatch.setenv("CC", str(wrapper))
     f = small_function()
     first = native_function(f)
     assert first.native and first.path.parent.parent == cache
-    assert first.path.name == library_name(f, str(wrapper))
+    assert first.path.name == library_name(f, [str(wrapper)])
     assert stat.S_IMODE(first.path.parent.stat().st_mode) == 0o700
     monkeypatch.setattr(native_mod, "_LOADED", {})  # as a new process: only the file remains
     again = native_function(small_function())
@@ -124,7 +124,7 @@ def test_without_a_compiler_the_vm_evaluates(cache, monkeypatch, model):
     build = native_function(f)
     assert not build.native and build.function is f and "no C compiler" in build.reason
     mpc = SharedControlMPC(model, MPCConfig())
-    assert not mpc.native and "no C compiler" in mpc._fast.native_reason
+    assert not mpc.native and "no C compiler" in mpc.native_reason
     assert not cache.exists()
 
 
@@ -163,7 +163,7 @@ def test_a_cache_path_that_is_a_file_is_not_used(tmp_path, monkeypatch):
 
 
 @needs_compiler
-def test_a_library_that_does_not_give_the_vms_values_is_refused(cache):
+def test_a_library_that_does_not_give_the_vms_values_is_built_again(cache, tmp_path):
     # another function with the same name and signature, built to the file the first would load
     honest, impostor = small_function(scale=2.0), small_function(scale=2.5)
     built = native_function(impostor)
@@ -171,5 +171,97 @@ def test_a_library_that_does_not_give_the_vms_values_is_refused(cache):
     target = built.path.with_name(library_name(honest, find_compiler()))
     target.write_bytes(built.path.read_bytes())
     build = native_function(honest)
-    assert not build.native and build.function is honest
-    assert "does not give the CasADi VM's values" in build.reason
+    assert build.native and build.path == target
+    args = (np.array([0.3, -1.2, 2.5]), 0.7)
+    for x, y in zip(evaluate(build.function, *args), evaluate(honest, *args), strict=True):
+        assert x.tobytes() == y.tobytes()
+    # the good library now sits under the old name, for the next process (read here through a
+    # copy: this process has the old file at that path loaded)
+    copy = tmp_path / "copy.so"
+    copy.write_bytes(target.read_bytes())
+    reloaded = ca.external(honest.name(), str(copy))
+    for x, y in zip(evaluate(reloaded, *args), evaluate(honest, *args), strict=True):
+        assert x.tobytes() == y.tobytes()
+    assert sorted(p.name for p in target.parent.iterdir()) == sorted({target.name, built.path.name})
+
+
+@needs_compiler
+def test_a_bad_library_that_cannot_be_built_again_leaves_the_vm(cache, tmp_path, monkeypatch):
+    honest = small_function()
+    build = native_function(honest)
+    monkeypatch.setattr(native_mod, "_LOADED", {})
+    path = build.path
+    path.unlink()
+    path.write_bytes(b"not a shared library")
+    broken = tmp_path / "broken-cc"
+    broken.write_text("#!/bin/sh\necho 'fatal: no licence' >&2\nexit 1\n")
+    broken.chmod(0o755)
+    monkeypatch.setenv("CC", str(broken))
+    # the compiler is part of the key: point the key at the damaged file
+    damaged = path.with_name(library_name(honest, [str(broken)]))
+    path.rename(damaged)
+    again = native_function(honest)
+    assert not again.native and again.function is honest
+    assert "could not be loaded" in again.reason and "building it again failed" in again.reason
+    assert "no licence" in again.reason
+
+
+@needs_compiler
+def test_a_compiler_that_writes_nothing_is_reported(cache, monkeypatch):
+    monkeypatch.setenv("CC", "true")
+    build = native_function(small_function())
+    assert not build.native and "wrote no library" in build.reason
+
+
+@needs_compiler
+def test_a_compiler_command_with_arguments_is_used(cache, monkeypatch):
+    monkeypatch.setenv("CC", f"{find_compiler()[0]} -DPSYCHIC_TEST=1")
+    build = native_function(small_function())
+    assert build.native, build.reason
+
+
+def test_no_home_and_no_cache_setting_leaves_the_vm(monkeypatch):
+    monkeypatch.delenv("PSYCHIC_CACHE_DIR", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setattr(native_mod, "_LOADED", {})
+
+    def no_home():
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(native_mod.Path, "home", staticmethod(no_home))
+    if find_compiler() is None:
+        pytest.skip("no C compiler: the compiler check comes first")
+    build = native_function(small_function())
+    assert not build.native and "no cache directory" in build.reason
+
+
+def test_a_relative_xdg_cache_home_is_ignored(monkeypatch, tmp_path):
+    monkeypatch.delenv("PSYCHIC_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/cache")
+    monkeypatch.setattr(native_mod.Path, "home", staticmethod(lambda: tmp_path))
+    assert cache_dir() == tmp_path / ".cache" / "psychic"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "psychic"
+
+
+@needs_compiler
+def test_an_unwritable_cache_is_reported(cache, monkeypatch):
+    def read_only(*args, **kwargs):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(native_mod.tempfile, "mkstemp", read_only)
+    build = native_function(small_function())
+    assert not build.native and "not writable (Read-only file system)" in build.reason
+
+
+@needs_compiler
+def test_a_directory_above_the_cache_that_others_may_write_to_is_refused(tmp_path, monkeypatch):
+    open_dir = tmp_path / "shared"
+    open_dir.mkdir()
+    open_dir.chmod(0o777)  # writable by all, not sticky: another user could swap what is below
+    monkeypatch.setenv("PSYCHIC_CACHE_DIR", str(open_dir / "cache"))
+    monkeypatch.setattr(native_mod, "_LOADED", {})
+    build = native_function(small_function())
+    assert not build.native and f"{open_dir} is writable by others" in build.reason
+    open_dir.chmod(0o1777)  # sticky, as /tmp: accepted
+    assert native_function(small_function()).native

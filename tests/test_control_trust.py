@@ -248,3 +248,31 @@ def test_qp_values_come_fresh_every_step(stream):
     b = qp_data(qp, np.ones(D), np.zeros(D), np.zeros(D), np.ones((N, D)), np.ones((N, D)), 0.0, None)
     assert not any(np.shares_memory(x, y) for x, y in zip(a[:4], b[:4], strict=True))
     assert not np.shares_memory(a.l, qp.l) and not np.shares_memory(a.Px, qp.P.data)
+
+
+def test_a_native_trust_copies_and_pickles_and_keeps_numpys_nan():
+    """Copies form their own scorer on their own arrays; a NaN hand gives numpy's NaN errors
+    (np.minimum keeps NaN), natively too."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(1)
+    a, b = RolloutTrust(CFG, native=True), RolloutTrust(CFG)
+    for i in range(N + 5):
+        h, mean = rng.normal(0, 0.05, D), rng.normal(0, 0.05, (N + 1, D))
+        for tr in (a, b):
+            tr.observe(i * DT, h)
+            tr.remember(i * DT, mean)
+    for c in (copy.deepcopy(a), pickle.loads(pickle.dumps(a))):
+        assert c.native == a.native and c._scorer is not a._scorer
+        h = rng.normal(0, 0.05, D)
+        c.observe((N + 5) * DT, h)
+        ref = copy.deepcopy(b)
+        ref.observe((N + 5) * DT, h)
+        np.testing.assert_array_equal(c.mse, ref.mse)
+        assert not np.shares_memory(c.mse, a.mse)
+    nan = np.array([np.nan, 0.0, 0.0])
+    a.observe((N + 5) * DT, nan)
+    b.observe((N + 5) * DT, nan)
+    np.testing.assert_array_equal(a.mse, b.mse)
+    assert np.isnan(a.mse[:, 0]).all() and not np.isnan(a.mse[:, 1:]).any()
