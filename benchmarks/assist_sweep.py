@@ -71,25 +71,18 @@ AIMS = {"direct": 0.70, "hindsight": 0.85, "yield": 0.5}
 COARSE = {"assist_radius": (0.04, 0.08, 0.15, 0.3, math.inf), "assist_speed": (0.0, 0.2, 0.5)}
 
 
-def load(relative: str, name: str) -> Any:
-    """A script of this repository (``examples/...``) as a module."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / relative)
+def _sibling(name: str) -> Any:
+    """The benchmark ``benchmarks/<name>.py`` as a module."""
+    spec = importlib.util.spec_from_file_location(f"assist_sweep_{name}", ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
+# the intent oracle's script loader, MPC rewiring and setting parser, not written twice
+ORACLE = _sibling("intent_oracle")
+load, reconfigured, parse_value = ORACLE.load, ORACLE.reconfigured, ORACLE.parse_value
 EXAMPLE = load("examples/assist_point_robot.py", "assist_sweep_example")
-
-
-def reconfigured(changes: dict[str, Any]) -> Any:
-    """A ``wrap`` hook of the example's ``run`` that rebuilds its MPC with ``changes``."""
-    from psychic.control import SharedControlMPC
-
-    def wrap(ctrl: Any, hand: Any) -> Any:
-        return SharedControlMPC(ctrl.model, ctrl.config.replace(**changes))
-
-    return wrap
 
 
 # ---------------------------------------------------------------------- the runs
@@ -287,20 +280,6 @@ def print_summary(summaries: dict[str, dict[str, Any]], results: dict[str, dict[
 
 
 # ---------------------------------------------------------------------- command line
-def parse_value(text: str) -> Any:
-    """A setting's value: a bool, an int, a float (``inf`` too), a colon-separated tuple, else text."""
-    if ":" in text:
-        return tuple(parse_value(t) for t in text.split(":"))
-    if text in ("True", "False"):
-        return text == "True"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def settings_from(grids: Sequence[str], explicit: Sequence[str]) -> list[dict[str, Any]]:
     """The defaults ({}), then the grid's product, then the explicit settings (duplicates dropped)."""
     axes = []

@@ -265,8 +265,11 @@ def check_published(res: dict[str, dict[str, Any]]) -> bool:
     return ok
 
 
-def _value(text: str) -> Any:
-    """A command-line setting's value: a bool, an int, a float (``inf`` too), else the text."""
+def parse_value(text: str) -> Any:
+    """A command-line setting's value: a bool, an int, a float (``inf`` too), a colon-separated
+    tuple, else the text."""
+    if ":" in text:
+        return tuple(parse_value(t) for t in text.split(":"))
     if text in ("True", "False"):
         return text == "True"
     for kind in (int, float):
@@ -293,7 +296,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--smoke", action="store_true", help="4 short runs and 2 episodes per scene")
     args = parser.parse_args(argv)
     n_runs, duration, n_eps = (4, 6.0, 2) if args.smoke else (max(2, args.runs), 15.0, max(2, args.episodes))
-    changes = {k: _value(v) for k, v in (item.split("=", 1) for item in args.mpc_config)}
+    changes = {k: parse_value(v) for k, v in (item.split("=", 1) for item in args.mpc_config)}
     MPCConfig().replace(**changes)  # a bad setting fails here, before any run
     start = time.perf_counter()
     rows = []

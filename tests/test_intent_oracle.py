@@ -179,8 +179,9 @@ def test_main_smoke_on_the_point_robot(capsys):
 
 
 def test_mpc_settings_from_the_command_line():
-    assert io._value("inf") == math.inf and io._value("0.3") == 0.3 and io._value("20") == 20
-    assert io._value("True") is True and io._value("margin") == "margin"
+    assert io.parse_value("inf") == math.inf and io.parse_value("0.3") == 0.3 and io.parse_value("20") == 20
+    assert io.parse_value("True") is True and io.parse_value("margin") == "margin"
+    assert io.parse_value("0.1:0.4") == (0.1, 0.4)
     ex = io.load("examples/assist_point_robot.py", "test_intent_oracle_example_config")
     built = []
 
