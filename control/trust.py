@@ -68,7 +68,6 @@ class RolloutTrust:
         # (filled in place by reset: the native scorer reads them where they are)
         self._times = np.full(self.n, np.nan)
         self._means = np.zeros((self.n, self.n + 1, self.d))
-        self._config = config
         self._scorer: _NativeScorer | None = None
         self.native_reason = "native=False"
         if native:
@@ -76,7 +75,7 @@ class RolloutTrust:
         self.reset()
 
     def _use_native(self) -> None:
-        scorer = _NativeScorer(self, self._config)
+        scorer = _NativeScorer(self)
         self._scorer, self.native_reason = (scorer, "") if scorer.native else (None, scorer.reason)
 
     @property
@@ -194,7 +193,7 @@ class _NativeScorer:
     due at its age, else changes nothing and returns False. The rollouts' times and due means
     are gathered by precomputed flat indices per ring position (one ``take`` each)."""
 
-    def __init__(self, trust: RolloutTrust, config: MPCConfig) -> None:
+    def __init__(self, trust: RolloutTrust) -> None:
         n, d = trust.n, trust.d
         key = (n, d, trust.dt, trust.rate, trust.prior)
         build = _SCORERS.get(key, lambda: native_function(_score_function(*key)))
