@@ -14,7 +14,8 @@ and after the solve, the plan, the accelerations and the constraint violation
 (:func:`~psychic.control.qp.split_solution`, :func:`~psychic.control.qp.violation`). Those
 numpy functions are the reference, written to be read; each costs a few microseconds, and
 together their few dozen small numpy calls cost more than OSQP's own solve. :class:`StepFunctions`
-composes the same formulas symbolically once per MPC into
+composes the same formulas symbolically, once per operator structure and configuration in a
+process (later MPCs of both share the functions, each with its own buffers), into
 
 - ``prepare(h, g, p, mse, alpha, goal, p0, v0, a_prev) -> (mean, var, sane, q, l, u, c, reference)``
   and
