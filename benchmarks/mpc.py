@@ -18,7 +18,14 @@ step) in the same run:
 
 Each peer's plan is compared with ours (max |difference| of the planned positions).
 
-    python benchmarks/mpc.py [--steps N] [--smoke]
+The host's speed varies (other work on the machine preempts the process and competes for its
+caches), so our closed loop is run ``--repeats`` times (5); the steps give the same commands
+bit for bit each time. Two sets of figures are printed: over every step of every repeat, and
+per step the fastest of its repeats (with OSQP's time of that same call): the step's own cost
+with the interference taken out, as timeit takes the minimum of its repeats. The peers'
+ratios are to every step of every repeat (the slower figure of ours).
+
+    python benchmarks/mpc.py [--steps N] [--repeats R] [--smoke]
 """
 
 from __future__ import annotations
@@ -35,8 +42,9 @@ from psychic.control import MPCConfig, SharedControlMPC
 import psychic
 
 
-def record_loop(n_steps: int, seed: int = 3, **config):
-    """Run our MPC in closed loop; return its step and OSQP times and the per-step problems."""
+def record_loop(n_steps: int, seed: int = 3, repeats: int = 1, **config):
+    """Run our MPC in closed loop ``repeats`` times; return its step and OSQP times (repeats, n)
+    and the per-step problems (of the first run: every run gives the same commands)."""
     sim = psychic.simulate_operator("change-of-mind", rng=seed, duration=n_steps * 0.05 + 0.05)
     traj = sim.trajectory
     oi = psychic.OnlineInference(0.05, goals=traj.goals, mode="det")
@@ -46,20 +54,33 @@ def record_loop(n_steps: int, seed: int = 3, **config):
     model = psychic.SindyOperator().fit(traj, sim.truth.goal)
     cfg = MPCConfig(**config)
     mpc = SharedControlMPC(model, cfg)
-    x = np.concatenate([traj.x[0], np.zeros(3)])
-    step, osqp_t, plans, probs, px = [], [], [], [], []
-    for k in range(min(n_steps, len(traj.t))):
-        t0 = time.perf_counter()
-        c = mpc.step(x, traj.x[k], beliefs[k], traj.t[k])
-        step.append(time.perf_counter() - t0)  # the whole call, the gate and the Command included
-        osqp_t.append(c.solve_time)
-        plans.append(c.plan)
-        # the state, previous command, reference, weights, alpha and goal that gave the QP
-        probs.append(tuple(mpc.last_problem.args))
-        px.append(mpc.last_problem.data.Px)
-        x = np.concatenate([x[:3] + x[3:] * cfg.dt + 0.5 * cfg.dt**2 * c.u, x[3:] + c.u * cfg.dt])
+    steps, osqp_ts, commands = [], [], []
+    for r in range(repeats):
+        mpc.reset()
+        x = np.concatenate([traj.x[0], np.zeros(3)])
+        step, osqp_t, plans, probs, px, us = [], [], [], [], [], []
+        for k in range(min(n_steps, len(traj.t))):
+            t0 = time.perf_counter()
+            c = mpc.step(x, traj.x[k], beliefs[k], traj.t[k])
+            step.append(time.perf_counter() - t0)  # the whole call, the gate and the Command included
+            osqp_t.append(c.solve_time)
+            us.append(c.u)
+            if r == 0:
+                plans.append(c.plan)
+                # the state, previous command, reference, weights, alpha and goal that gave the QP
+                probs.append(tuple(mpc.last_problem.args))
+                px.append(mpc.last_problem.data.Px)
+            x = np.concatenate([x[:3] + x[3:] * cfg.dt + 0.5 * cfg.dt**2 * c.u, x[3:] + c.u * cfg.dt])
+        if r == 0:
+            first = (plans, probs, px)
+        steps.append(step)
+        osqp_ts.append(osqp_t)
+        commands.append(np.array(us))
+    if any(not np.array_equal(u, commands[0]) for u in commands[1:]):
+        raise RuntimeError("the repeats of the closed loop gave different commands")
+    plans, probs, px = first
     changed = int(sum(not np.array_equal(a, b) for a, b in zip(px[1:], px[:-1], strict=True)))
-    return cfg, mpc, np.array(step), np.array(osqp_t), plans, probs, changed
+    return cfg, mpc, np.array(steps), np.array(osqp_ts), plans, probs, changed
 
 
 def opti_ipopt(cfg: MPCConfig, probs, plans):
@@ -226,33 +247,45 @@ def _fmt(t: np.ndarray) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=400, help="closed-loop steps (default 400)")
+    ap.add_argument("--repeats", type=int, default=5, help="runs of our closed loop (default 5)")
     ap.add_argument("--smoke", action="store_true", help="40 steps, a quick check that it runs")
     args = ap.parse_args(argv)
-    n = 40 if args.smoke else args.steps
-    cfg, mpc, step, osqp_t, plans, probs, changed = record_loop(n)
-    warm = min(10, len(step) // 4)  # the first steps build caches; leave them out of every figure
+    n, repeats = (40, 1) if args.smoke else (args.steps, max(1, args.repeats))
+    cfg, mpc, step, osqp_t, plans, probs, changed = record_loop(n, repeats=repeats)
+    warm = min(10, step.shape[1] // 4)  # the first steps build caches; leave them out of every figure
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
           f"{load}, python {platform.python_version()}")  # fmt: skip
     status = mpc.stats["status"]
-    print(f"problem: N = {cfg.horizon}, D = {cfg.n_axes}, {len(step)} closed-loop steps, statuses {status}")
-    ours, own = step[warm:], osqp_t[warm:]
-    overhead = ours - own
-    print(f"ours (SharedControlMPC.step)  {_fmt(ours)}   (P's values changed at {changed} steps)")
-    print(f"  OSQP's own run time inside  {_fmt(own)}")
-    share = np.median(overhead) / np.median(own)
-    print(f"  our overhead around OSQP    {_fmt(overhead)}   (median overhead / OSQP = {share:.2f})")
-    slow = ours > 2e-3
-    # OSQP's iterations are fixed per problem (fixed rho interval): a solve over 1 ms was preempted
-    print(f"  steps over 2 ms: {int(slow.sum())} of {len(ours)}, {int((own[slow] > 1e-3).sum())} of them "
-          "with over 1 ms inside OSQP's own run time")  # fmt: skip
+    print(f"problem: N = {cfg.horizon}, D = {cfg.n_axes}, {step.shape[1]} closed-loop steps x {repeats} "
+          f"repeats (the same commands each time), statuses of the last {status}")  # fmt: skip
+    step, osqp_t = step[:, warm:], osqp_t[:, warm:]
+    # per step, the fastest of its repeats, with OSQP's time of that same call
+    best = np.argmin(step, axis=0)
+    cols = np.arange(step.shape[1])
+    figures = [("every step of every repeat", step.ravel(), osqp_t.ravel())]
+    if repeats > 1:
+        figures.append(("per step, the fastest of its repeats", step[best, cols], osqp_t[best, cols]))
+    for title, ours_k, own_k in figures:
+        overhead = ours_k - own_k
+        print(f"{title}:")
+        print(f"  ours (SharedControlMPC.step)  {_fmt(ours_k)}   (P's values changed at {changed} steps)")
+        print(f"    OSQP's own run time inside  {_fmt(own_k)}")
+        share = np.median(overhead) / np.median(own_k)
+        print(f"    our overhead around OSQP    {_fmt(overhead)}   (median overhead / OSQP = {share:.2f})")
+        slow = ours_k > 2e-3
+        # OSQP's iterations are fixed per problem (fixed rho interval): a solve over 1 ms was preempted
+        preempted = int((own_k[slow] > 1e-3).sum())
+        print(f"    steps over 2 ms: {int(slow.sum())} of {len(ours_k)}, {preempted} of them with over 1 ms "
+              "inside OSQP's own run time")  # fmt: skip
+    ours = step.ravel()
     # the same loop with the goal and tracking weights in P (fixed_hessian=False): P's values
     # change with alpha, and every change is a new KKT factorisation inside OSQP's solve
     _, _, step_x, osqp_x, _, _, changed_x = record_loop(n, fixed_hessian=False)
-    ex, ex_own = step_x[warm:], osqp_x[warm:]
-    print(f"ours, fixed_hessian=False     {_fmt(ex)}   (P's values changed at {changed_x} steps)")
-    print(f"  OSQP's own run time inside  {_fmt(ex_own)}   (OSQP fixed / changing P: "
-          f"{np.median(own) / np.median(ex_own):.2f})")  # fmt: skip
+    ex, ex_own, own = step_x[0, warm:], osqp_x[0, warm:], osqp_t[0]
+    print(f"ours, fixed_hessian=False       {_fmt(ex)}   (P's values changed at {changed_x} steps)")
+    print(f"    OSQP's own run time inside  {_fmt(ex_own)}   (OSQP fixed / changing P: "
+          f"{np.median(own) / np.median(ex_own):.2f}, first repeats)")  # fmt: skip
     rows = [
         ("Opti + IPOPT", opti_ipopt(cfg, probs, plans)),
         ('casadi.conic("osqp")', conic_osqp(mpc, probs, plans)),

@@ -146,6 +146,7 @@ class SharedControlMPC(Controller):
     def _reset(self) -> None:
         self._memory = NO_JUMP
         self._trust.reset()
+        self._solver.reset()
         self._z: np.ndarray | None = None  # last accepted solution, for the warm start
         self._y: np.ndarray | None = None
         self.last_problem: LastProblem | None = None

@@ -58,26 +58,49 @@ class OSQPSolver:
 
     def __init__(self, qp: QPStructure, config: MPCConfig) -> None:
         self.qp = qp
+        self.config = config
         self.accept_inaccurate = config.accept_inaccurate
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            qp.P, np.zeros(qp.P.shape[0]), qp.A, qp.l, qp.u,
-            eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
-            time_limit=config.deadline_s, polishing=config.polish, warm_starting=True, verbose=False,
-            adaptive_rho_interval=25,
-        )  # fmt: skip
-        self._Px = qp.P.data.copy()
-        self._Px_kept: np.ndarray | None = None
         solved, inaccurate = osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
         # per status value: (name, solved, inaccurate), formed once instead of an enum per solve
         self._status = {
             int(st): (st.name.removeprefix("OSQP_").lower(), st == solved, st == inaccurate)
             for st in osqp.SolverStatus
         }
+        self._zeros_x, self._zeros_y = np.zeros(qp.P.shape[0]), np.zeros(qp.A.shape[0])
+        self._time_limit = config.deadline_s
+        self._setup()
+
+    def _setup(self) -> None:
+        qp, config = self.qp, self.config
+        self._solver = osqp.OSQP()
+        # copies: OSQP's Python wrapper keeps the matrices it was set up with and writes each
+        # later Px into them (its derivative cache), which would change the shared structure
+        self._solver.setup(
+            qp.P.copy(), np.zeros(qp.P.shape[0]), qp.A.copy(), qp.l, qp.u,
+            eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
+            time_limit=self._time_limit, polishing=config.polish, warm_starting=True, verbose=False,
+            adaptive_rho_interval=25,
+        )  # fmt: skip
+        self._Px = self._Px_setup = qp.P.data.copy()
+        self._Px_kept: np.ndarray | None = None
         ext = getattr(self._solver, "_solver", None)
         needed = ("update_data_vec", "warm_start", "solve", "info", "solution")
         self._ext = ext if ext is not None and all(hasattr(ext, a) for a in needed) else None
-        self._zeros_x, self._zeros_y = np.zeros(qp.P.shape[0]), np.zeros(qp.A.shape[0])
+        self._rho0 = self.rho
+
+    @property
+    def rho(self) -> float:
+        """OSQP's current ADMM step size (it adapts during solves)."""
+        solver = self._solver._solver if self._ext is None else self._ext
+        return float(solver.get_settings().rho)
+
+    def reset(self) -> None:
+        """Back to a fresh setup, so that a reset controller repeats a fresh one's solves bit for
+        bit: OSQP keeps the rho it adapted and, after new values of ``P``, the scaling and
+        factorisation they gave, from one problem to the next. Set up again only when either
+        happened (the problem vectors and the warm start are loaded before every solve)."""
+        if self.rho != self._rho0 or self._Px is not self._Px_setup:
+            self._setup()
 
     @staticmethod
     def valid(data: QPData) -> bool:
@@ -113,8 +136,9 @@ class OSQPSolver:
         (self._solver if self._ext is None else self._ext).warm_start(x=x, y=y)
 
     def set_time_limit(self, seconds: float) -> None:
-        """Change the deadline (s, > 0)."""
-        self._solver.update_settings(time_limit=float(seconds))
+        """Change the deadline (s, > 0); kept over :meth:`reset`."""
+        self._time_limit = float(seconds)
+        self._solver.update_settings(time_limit=self._time_limit)
 
     def solve(self) -> SolveResult:
         if self._ext is not None:

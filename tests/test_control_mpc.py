@@ -176,3 +176,39 @@ def test_alpha_max_with_a_settled_belief_drives_to_the_goal_within_the_bounds(st
     for k in range(120):
         x = robot_step(x, mpc0.step(x, hand, _settled_belief(goal, k * DT, model), k * DT, hand_t=k * DT).u)
     assert np.linalg.norm(x[:3] - goal) > 2 * np.linalg.norm(final - goal)
+
+
+def test_a_reset_mpc_repeats_a_fresh_one_bitwise_after_osqp_adapted_its_step_size(stream):
+    """OSQP adapts rho during a solve and keeps it for the next problem: reset() restores the
+    set-up value, so a reset controller gives a fresh one's commands bit for bit."""
+    sim, beliefs, model = stream
+    cfg = MPCConfig()
+    mpc = SharedControlMPC(model, cfg)
+    rho0 = mpc.solver.rho
+    _, first = closed_loop(mpc, sim.trajectory, beliefs)
+    assert mpc.solver.rho != rho0  # the loop adapted it (else this test shows nothing)
+    mpc.reset()
+    assert mpc.solver.rho == rho0
+    _, again = closed_loop(mpc, sim.trajectory, beliefs)
+    _, fresh = closed_loop(SharedControlMPC(model, cfg), sim.trajectory, beliefs)
+    for a, b, c in zip(first, again, fresh, strict=True):
+        assert np.array_equal(a.u, b.u) and np.array_equal(b.u, c.u)
+        assert np.array_equal(a.plan, b.plan)
+
+
+def test_a_reset_mpc_with_a_changing_hessian_repeats_a_fresh_one_and_leaves_the_shared_qp_alone(stream):
+    """With ``fixed_hessian=False`` OSQP is given new values of P at every step; its wrapper
+    writes them into the matrices it was set up with. They must not be the structure's (shared
+    by every MPC of the configuration), and reset() forgets them."""
+    sim, beliefs, model = stream
+    cfg = MPCConfig(fixed_hessian=False)
+    mpc = SharedControlMPC(model, cfg)
+    p_before = mpc.qp.P.data.copy()
+    _, first = closed_loop(mpc, sim.trajectory, beliefs)
+    assert np.array_equal(mpc.qp.P.data, p_before)
+    mpc.reset()
+    _, again = closed_loop(mpc, sim.trajectory, beliefs)
+    _, fresh = closed_loop(SharedControlMPC(model, cfg), sim.trajectory, beliefs)
+    assert sum(c.alpha > 0 for c in first) > 20  # P changed with alpha at many steps
+    for a, b, c in zip(first, again, fresh, strict=True):
+        assert np.array_equal(a.u, b.u) and np.array_equal(b.u, c.u)
