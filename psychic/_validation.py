@@ -111,6 +111,10 @@ def as_time(name: str, value: Any, *, min_len: int = 2) -> np.ndarray:
 
 
 def as_positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    # A plain float in range (the per-step case, e.g. a step length) returns before the numbers.Real
+    # ABC check and numpy's isfinite, which cost more than the rest; anything else takes the full path.
+    if type(value) is float and (value >= 0.0 if allow_zero else value > 0.0) and value != math.inf:
+        return value
     if isinstance(value, bool) or not isinstance(value, Real):
         raise ValidationError(f"{name}: expected a number, got {value!r}")
     v = float(value)

@@ -23,14 +23,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._validation import (
-    RNGLike,
-    as_array,
-    as_choice,
-    as_int,
-    as_positive,
-    check_rng,
-)
+from ._validation import RNGLike, as_array, as_choice, as_int, as_positive, check_rng
 from .exceptions import ValidationError
 from .operator_params import OperatorParams
 
@@ -112,10 +105,9 @@ def draw_step_noise(
     sync_j = (sync_units * sb).reshape(n, substeps, d)
     axis_any = (axis_counts > 0).reshape(n, substeps, d)
     sync_any = (sync_counts > 0).reshape(n, substeps)
-    return [
-        StepNoise(normal[i], axis_j[i], sync_j[i], axis_any[i], sync_any[i], float(hes_u[i]))
-        for i in range(n)
-    ]
+    # Iterating the arrays gives the rows normal[i], ... (views) for less than indexing each.
+    rows = zip(normal, axis_j, sync_j, axis_any, sync_any, hes_u.tolist(), strict=True)
+    return list(map(StepNoise._make, rows))
 
 
 class Intent(NamedTuple):
@@ -233,6 +225,7 @@ class HandProcess:
         self._sigma = np.sqrt(params.diffusion)
         self._sigma_list = self._sigma.tolist()
         self._theta = params.theta.tolist()
+        self._h = math.nan  # the substep length step() last derived its constants for
         self._initial_sequence = list(self.goal_sequence)
         self.reset()
 
@@ -284,17 +277,18 @@ class HandProcess:
 
     def _check_seen(self, seen: Any) -> np.ndarray:
         s = np.asarray(seen, dtype=float)
-        if s.shape != self.x.shape or not np.all(np.isfinite(s)):
+        # math.isfinite over the D values costs less than a numpy reduction per step
+        if s.shape != self.x.shape or not all(map(math.isfinite, s.tolist())):
             raise ValidationError(f"seen: expected {self.x.shape[0]} finite values (metres), got {seen!r}")
         return s
 
     def _decide(self, seen: np.ndarray, elapsed: float, u: float) -> None:
         p = self.params
-        g = self.goal
         self._reach_time += elapsed
-        ahead = seen - g
-        dist = math.sqrt(ahead.dot(ahead))  # np.linalg.norm's own formula for a vector
-        if self._phase == "reach":
+        if self._phase == "reach":  # the only phase that looks at the distance to the goal
+            g = self.goal
+            ahead = seen - g
+            dist = math.sqrt(ahead.dot(ahead))  # np.linalg.norm's own formula for a vector
             if not self._switched:
                 total = float(np.linalg.norm(g - self._reach_start))
                 if total == 0 or dist <= (1.0 - p.switch_fraction) * total:
@@ -357,10 +351,12 @@ class HandProcess:
         n_sub = self.substeps
         h = dt / n_sub
         target = 0.0 if intent.hesitating else 1.0
-        relax = float(1.0 - np.exp(-h / p.onset_s)) if p.onset_s > 0 else 1.0
+        if h != self._h:  # the gain filter's relaxation and the noise scales, kept while h is the same
+            self._relax = float(1.0 - np.exp(-h / p.onset_s)) if p.onset_s > 0 else 1.0
+            self._h, self._noise_scale = h, [sd * math.sqrt(h) for sd in self._sigma_list]
+        relax, noise_scale = self._relax, self._noise_scale
         # Per axis in Python floats: numpy's operations and order without its per-call overhead.
-        g, theta, xi, root_h = self.goal.tolist(), self._theta, self.x.tolist(), math.sqrt(h)
-        noise_scale = [sd * root_h for sd in self._sigma_list]
+        g, theta, xi = self.goal.tolist(), self._theta, self.x.tolist()
         seen_list = None if seen_ is None else seen_.tolist()
         drift = [0.0] * len(xi)
         gain, lead = self._gain, self._lead

@@ -189,14 +189,12 @@ class SimulatedOperator:
         if self.process is None:
             raise ValidationError("SimulatedOperator: call reset(scene, rng) before step")
         hs = self.process.step(dt, seen, noise=self._next_noise(dt))
-        if self.kind == "jdd":
-            self.hand = hs.x.copy()
-        else:
-            self.hand = self.hand + self._velocity(hs.drift) * dt
+        # The hand, the process's x and the queued samples may share one array: each step binds a
+        # new one and none is written into; what leaves the operator (OperatorStep) is a copy.
+        self.hand = hs.x if self.kind == "jdd" else self.hand + self._velocity(hs.drift) * dt
         self._t += dt
-        self._queue.append((self._t, self.hand.copy()))
-        jumped = np.asarray(hs.jumped, dtype=bool)
-        return self._deliver(hs.goal_index, jumped, bool(hs.synchronous), hs.hesitating, hs.dwelling, hs.done)
+        self._queue.append((self._t, self.hand))
+        return self._deliver(hs.goal_index, hs.jumped, hs.synchronous, hs.hesitating, hs.dwelling, hs.done)
 
     def _next_noise(self, dt: float) -> Any:
         """This step's randomness, from blocks of ``_NOISE_BLOCK`` steps drawn from the hand's rng."""
@@ -213,11 +211,14 @@ class SimulatedOperator:
         """The sample that reaches the controller now, with the step's truth."""
         fresh = False
         # The newest sample at least latency_s old is the one that can arrive now.
-        while len(self._queue) > 1 and self._queue[1][0] <= self._t - self.latency_s + 1e-12:
-            self._queue.popleft()
-        due_t, due_x = self._queue[0]
-        if due_t <= self._t - self.latency_s + 1e-12 and (self._sample is None or due_t > self._sample[0]):
-            if self._rng.uniform() >= self.dropout:
+        ready = self._t - self.latency_s + 1e-12
+        queue = self._queue
+        while len(queue) > 1 and queue[1][0] <= ready:
+            queue.popleft()
+        due_t, due_x = queue[0]
+        if due_t <= ready and (self._sample is None or due_t > self._sample[0]):
+            # random() is uniform() on [0, 1) (0 + 1 * the next double): the same draw, less overhead
+            if self._rng.random() >= self.dropout:
                 self._sample, fresh = (due_t, due_x), True
         sample_t, sample = (np.nan, None) if self._sample is None else self._sample
         return OperatorStep(
