@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -41,17 +39,13 @@ class RobotState(NamedTuple):
     v: np.ndarray
 
 
-@contextmanager
-def _captured_warnings(sink: list[str]) -> Iterator[None]:
-    """Route MuJoCo's warning text to ``sink`` instead of stdout and MUJOCO_LOG.TXT."""
-    import mujoco
-
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(sink.append)
-    try:
-        yield
-    finally:
-        mujoco.set_mju_user_warning(previous)
+def _index(addresses: list[int]) -> slice | np.ndarray:
+    """``addresses`` as a slice when they are consecutive (the scenes' x, y, z joints are):
+    slicing and copying costs less than gathering by an index array."""
+    start = addresses[0]
+    if addresses == list(range(start, start + len(addresses))):
+        return slice(start, start + len(addresses))
+    return np.array(addresses)
 
 
 class Physics:
@@ -72,11 +66,14 @@ class Physics:
         self.scene = scene
         self.model = copy.copy(scene.model)
         self.data = mujoco.MjData(self.model)
+        # Views onto MjData's own buffers (fixed for its lifetime): each read of data.qpos and the
+        # like builds a new array object, and the loop reads them several times per period.
+        self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self._mujoco = mujoco
         m = self.model
-        self._qadr = np.array([m.jnt_qposadr[m.joint(f"slide_{a}").id] for a in "xyz"])
-        self._vadr = np.array([m.jnt_dofadr[m.joint(f"slide_{a}").id] for a in "xyz"])
-        self._act = np.array([m.actuator(f"force_{a}").id for a in "xyz"])
+        self._qadr = _index([int(m.jnt_qposadr[m.joint(f"slide_{a}").id]) for a in "xyz"])
+        self._vadr = _index([int(m.jnt_dofadr[m.joint(f"slide_{a}").id]) for a in "xyz"])
+        self._act = _index([int(m.actuator(f"force_{a}").id) for a in "xyz"])
         self._gravity = np.array(m.opt.gravity, dtype=float)
         self._has_object = scene.task == "pick-place"
         if self._has_object:
@@ -112,25 +109,25 @@ class Physics:
     @property
     def state(self) -> RobotState:
         """End-effector position and velocity (copies)."""
-        return RobotState(self.data.qpos[self._qadr].copy(), self.data.qvel[self._vadr].copy())
+        return RobotState(self._qpos[self._qadr].copy(), self._qvel[self._vadr].copy())
 
     def robot_state(self) -> np.ndarray:
         """``[p, v]`` (6,), the controllers' ``robot_state``."""
-        return np.concatenate([self.data.qpos[self._qadr], self.data.qvel[self._vadr]])
+        return np.concatenate([self._qpos[self._qadr], self._qvel[self._vadr]])
 
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The carried object's centre (3,) m and orientation quaternion (4,) (w, x, y, z)."""
         if not self._has_object:
             raise ValidationError(f"scene {self.scene.name!r} has no object")
         # From qpos, not xpos: after mj_step, xpos still holds the kinematics of the last substep's start.
-        q = self.data.qpos[self._obj_qadr : self._obj_qadr + 7]
+        q = self._qpos[self._obj_qadr : self._obj_qadr + 7]
         return q[:3].copy(), q[3:].copy()
 
     def object_velocity(self) -> np.ndarray:
         """The object's linear velocity (3,) m/s."""
         if not self._has_object:
             raise ValidationError(f"scene {self.scene.name!r} has no object")
-        return self.data.qvel[self._obj_vadr : self._obj_vadr + 3].copy()
+        return self._qvel[self._obj_vadr : self._obj_vadr + 3].copy()
 
     # --------------------------------------------------------------- grasping
     def grasp(self) -> None:
@@ -192,7 +189,7 @@ class Physics:
                 f"u: acceleration command {u.tolist()} m/s² exceeds {MAX_ACCELERATION} m/s² at "
                 f"t = {self.time:.3f} s (control period {self.n_periods}); it was not applied"
             )
-        self.data.ctrl[self._act] = self.force_for(u)
+        self._ctrl[self._act] = self.force_for(u)
         if self.grasped and self._centring < 1.0:
             # The closing gripper draws the object's centre onto the grasp point.
             self.model.eq_data[self._weld, 3:6] *= self._centring
@@ -204,10 +201,17 @@ class Physics:
         """``n_steps`` physics steps on the current controls, then the checks (see :meth:`advance`)."""
         if self.faulted:
             raise SimulationError("the physics failed at an earlier step; reset() before stepping again")
+        mj = self._mujoco
         messages: list[str] = []
         t0 = self.time
-        with _captured_warnings(messages):
-            self._mujoco.mj_step(self.model, self.data, nstep=int(n_steps))
+        # MuJoCo's warning text goes to messages, not stdout and MUJOCO_LOG.TXT, for the steps only
+        # (a try/finally: a context manager per control period costs more than the rest of it).
+        previous = mj.get_mju_user_warning()
+        mj.set_mju_user_warning(messages.append)
+        try:
+            mj.mj_step(self.model, self.data, nstep=int(n_steps))
+        finally:
+            mj.set_mju_user_warning(previous)
         self.check(t0, messages)
 
     def check(self, t0: float, messages: list[str] | None = None) -> None:
@@ -219,7 +223,7 @@ class Physics:
         refuses to step until :meth:`reset`.
         """
         d = self.data
-        qpos, qvel = d.qpos, d.qvel
+        qpos, qvel = self._qpos, self._qvel
         # NaN fails both comparisons: one test per entry covers finiteness and magnitude (a few
         # entries: Python floats cost less than two numpy reductions)
         if (

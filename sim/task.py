@@ -8,6 +8,8 @@ bookkeeping; :class:`ReachTask` and :class:`PickPlaceTask` say only what differs
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from psychic._validation import as_positive
@@ -47,9 +49,10 @@ class Task:
         self.success_time = float("nan")
         self._near_since: float | None = None
 
-    def _held_near(self, physics: Physics, point: np.ndarray, now: float) -> bool:
-        """The end-effector has been within ``reach_tol`` of ``point`` for ``hold_s``."""
-        near = float(np.linalg.norm(physics.state.p - point)) < self.scene.reach_tol
+    def _held_near(self, p: np.ndarray, point: np.ndarray, now: float) -> bool:
+        """The end-effector at ``p`` has been within ``reach_tol`` of ``point`` for ``hold_s``."""
+        ahead = p - point
+        near = math.sqrt(ahead.dot(ahead)) < self.scene.reach_tol  # np.linalg.norm's formula for a vector
         if not near:
             self._near_since = None
             return False
@@ -78,7 +81,7 @@ class ReachTask(Task):
     """Reach the targets in order (the last goal of a change of mind, the unlisted goal...)."""
 
     def _update(self, physics: Physics, now: float) -> list[str]:
-        if self.success or not self._held_near(physics, self._target(self.stage), now):
+        if self.success or not self._held_near(physics.state.p, self._target(self.stage), now):
             return []
         self.target_times[self.stage] = now
         events = [f"reached target {self.scene.targets[self.stage]}"]
@@ -123,16 +126,19 @@ class PickPlaceTask(Task):
         if self.success:
             return []
         obj, _ = physics.object_pose()
-        place = self._target(1)
-        rest = self.scene.place_point
-        if self.phase == "pick" and self._held_near(physics, obj, now):
+        p, v = physics.state
+        if self.phase == "pick" and self._held_near(p, obj, now):
             physics.grasp()
             self.phase, self._near_since = "carry", None
             if np.isnan(self.target_times[0]):
                 self.target_times[0] = now
             return ["grasp"]
-        slow = float(np.linalg.norm(physics.state.v)) < self.release_speed
-        if self.phase == "carry" and self._held_near(physics, place, now) and slow:
+        # The speed is read only in the carry phase (np.linalg.norm's formula for a vector).
+        if (
+            self.phase == "carry"
+            and self._held_near(p, self._target(1), now)
+            and math.sqrt(v.dot(v)) < self.release_speed
+        ):
             physics.release()
             self.phase, self._near_since = "settle", None
             self.target_times[1] = now
@@ -140,7 +146,7 @@ class PickPlaceTask(Task):
         if self.phase == "settle":
             speed = float(np.linalg.norm(physics.object_velocity()))
             if speed < self.rest_speed:
-                if np.linalg.norm(obj - rest) < self.place_tol:
+                if np.linalg.norm(obj - self.scene.place_point) < self.place_tol:
                     self._done(now)
                     return ["success"]
                 self.phase = "pick"
