@@ -127,7 +127,10 @@ class ReachSet:
             A computed horizon (s); None for the eq-14 maximum over horizons (see Notes of
             :class:`ReachSet`).
         """
-        lp = self._field(horizon)
+        return self._mass(self._field(horizon))
+
+    def _mass(self, lp: np.ndarray) -> np.ndarray:
+        """:meth:`density` of the score field ``lp``."""
         top = float(lp.max())
         if not np.isfinite(top):  # a grid of -inf (or NaN) scores has no mass to normalise
             raise SolverError(f"horizon: the grid's highest log density is {top}; it holds no probability")
@@ -149,10 +152,22 @@ class ReachSet:
         """
         level = check_level(level)
         lp = self._field(horizon)
-        mass = self.density(horizon).ravel()
-        order = np.argsort(-lp.ravel(), kind="stable")
+        mass = self._mass(lp).ravel()
+        key = -lp.ravel()
+        # The region is a prefix of the stable sort by key. The voxels scoring at least the k-th
+        # highest are such a prefix (ties included), and a stable sort of them keeps their index
+        # order, so their order and running mass are the full sort's, bit for bit. Regions are
+        # usually a small share of the grid: sort that share first, everything only if the level
+        # lies beyond it.
+        k = max(key.size // 8, 1)
+        top = np.flatnonzero(key <= np.partition(key, k - 1)[k - 1])
+        order = top[np.argsort(key[top], kind="stable")]
         cum = np.cumsum(mass[order])
-        n = min(int(np.searchsorted(cum, level, side="left")) + 1, cum.size)
+        n = int(np.searchsorted(cum, level, side="left")) + 1
+        if n > cum.size:  # not reached within the share (or a share of the whole grid): the full sort
+            order = np.argsort(key, kind="stable")
+            cum = np.cumsum(mass[order])
+            n = min(int(np.searchsorted(cum, level, side="left")) + 1, cum.size)
         mask = np.zeros(lp.size, dtype=bool)
         mask[order[:n]] = True
         return mask.reshape(lp.shape)
@@ -185,8 +200,8 @@ class ReachSet:
         if p.shape[0] <= 8:
             # A voxel is in the region iff the mass of the voxels sorted before it is below the
             # level: O(N) per point, no sort (the calibration loop's hot path).
-            lp = self._field(horizon).ravel()
-            mass = self.density(horizon).ravel()
+            field = self._field(horizon)
+            lp, mass = field.ravel(), self._mass(field).ravel()
             rank = np.arange(lp.size)
             hit = np.array(
                 [mass[(lp > lp[f]) | ((lp == lp[f]) & (rank < f))].sum() < level for f in flat], dtype=bool

@@ -169,9 +169,10 @@ class Recording:
     def point_track(
         self, entity: str, t: Any, steps: Any, positions: Any, *, radius: float = 0.01, color: Any = None
     ) -> None:
-        """One moving point (n, 3) m."""
-        pos = np.asarray(positions, dtype=float).reshape(-1, 1, 3)
-        self.point_sets(entity, t, steps, pos, radius=radius, color=color)
+        """One moving point (n, 3) m: one per row, the columns' default partition (no loop over rows)."""
+        pos = np.asarray(positions, dtype=float).reshape(-1, 3)
+        self._send(entity, t, steps, self._rr.Points3D.columns(positions=pos))
+        self._log_static(entity, self._rr.Points3D.from_fields(radii=radius, colors=color))
 
     def point_sets(
         self,
@@ -217,7 +218,12 @@ class Recording:
 
     def columns(self, entity: str, t: Any, steps: Any, /, **columns: Any) -> None:
         """Exact named float64 columns (``AnyValues``), one value per row."""
-        cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
+        import pyarrow as pa
+
+        cols: dict[str, Any] = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
+        for k, v in cols.items():  # a 1-D column as the list<double> (one value per row) AnyValues
+            if v.ndim == 1:  # builds from it, without its Python loop over the elements
+                cols[k] = pa.ListArray.from_arrays(np.arange(v.size + 1, dtype=np.int32), pa.array(v))
         self._send(entity, t, steps, self._rr.AnyValues.columns(**cols))
 
     def trajectory(self, traj: Any, steps: Any = None, *, entity: str = TRAJECTORY_ENTITY) -> None:
