@@ -46,6 +46,11 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy.special import log_ndtr
 
+try:  # numpy's einsum without its Python wrapper: the same computation (optimize is off)
+    from numpy._core.multiarray import c_einsum
+except ImportError:  # numpy < 2
+    from numpy.core.multiarray import c_einsum
+
 from .settle import SortedWindow, sum_like_numpy
 
 __all__ = [
@@ -124,40 +129,43 @@ def log_evidence_floats(
     one numpy call over all goals and both speed ranges (their results do not depend on the
     batch an element is in)."""
     r = goals - x
-    dist = np.sqrt(np.einsum("kd,kd->k", r, r))
+    dist = np.sqrt(c_einsum("kd,kd->k", r, r))
     near = dist.tolist()
     if all(near):  # the hand on no goal (the where below leaves nothing out)
         e = r / dist[:, None]
     else:
         e = np.divide(r, dist[:, None], out=np.zeros_like(r), where=dist[:, None] > 0)
-    v_par = (e @ v).tolist()
-    # np.maximum(vv - v_par**2, 0.0) (the difference is never -0.0 here)
-    perp = [p2 if p2 > 0.0 else 0.0 for p2 in [vv - vp * vp for vp in v_par]]
-    near = [theta * dv for dv in near]
-    k = len(near)
-    # Both speed ranges of every goal (near, then fast): _log_segment's steps element by element.
-    v_par, perp, c = v_par + v_par, perp + perp, near + [_TAIL_FACTOR * c for c in near]
-    floor = 1e-6 * s
-    point = [ci <= floor for ci in c]
-    cc = [1.0 if at else ci for at, ci in zip(point, c, strict=True)]
-    hi = [vp / s for vp in v_par]
-    lo = [(vp - ci) / s for vp, ci in zip(v_par, cc, strict=True)]
-    # _log_ndtr_diff: both in the upper tail (lo > 0) takes the survival functions
-    ln = log_ndtr(
-        np.array(
-            [-b if b > 0 else a for a, b in zip(hi, lo, strict=True)]
-            + [-a if b > 0 else b for a, b in zip(hi, lo, strict=True)]
-        )
-    ).tolist()
-    m = len(c)
+    v_par = e.dot(v).tolist()  # ndarray.dot: the BLAS call of @, without the matmul ufunc's overhead
+    k = len(v_par)
+    # Both speed ranges of every goal (near, then fast): _log_segment's steps element by element,
+    # in one pass, with log_ndtr's arguments of _log_ndtr_diff (upper, then lower; both in the
+    # upper tail, lo > 0, it takes the survival functions).
+    c = [theta * dv for dv in near]
+    c += [_TAIL_FACTOR * ci for ci in c]
+    floor = 1e-6 * s  # c at most this: the goal is (about) where the hand is, no motion allowed
+    cc, hi, upper, lower = [], [], [], []
+    for vp, ci in zip(v_par + v_par, c, strict=True):
+        cv = 1.0 if ci <= floor else ci
+        h, lo = vp / s, (vp - cv) / s
+        cc.append(cv)
+        hi.append(h)
+        upper.append(-lo if lo > 0 else h)
+        lower.append(-h if lo > 0 else lo)
+    m = 2 * k
+    ln = log_ndtr(np.array(upper + lower)).tolist()
     gap = [d if d < -1e-300 else -1e-300 for d in [b - a for a, b in zip(ln[:m], ln[m:], strict=True)]]
     logs = np.log(np.array([-q for q in np.expm1(np.array(gap)).tolist()] + cc)).tolist()
     log_s, s2 = math.log(s), s**2
     vals = [
-        (-0.5 * (h * h) - _HALF_LOG_2PI - log_s if at else a + q - lc) - 0.5 * p2 / s2
-        for at, h, a, q, lc, p2 in zip(point, hi, ln, logs, logs[m:], perp, strict=False)
+        -0.5 * (h * h) - _HALF_LOG_2PI - log_s if ci <= floor else a + q - lc
+        for ci, h, a, q, lc in zip(c, hi, ln, logs, logs[m:], strict=False)
     ]
-    return [logaddexp(_LOG_NEAR + a, _LOG_FAST + b) for a, b in zip(vals[:k], vals[k:], strict=True)]
+    out = []
+    for i, vp in enumerate(v_par):
+        p2 = vv - vp * vp  # np.maximum(vv - v_par**2, 0.0) (the difference is never -0.0 here)
+        rest = 0.5 * (p2 if p2 > 0.0 else 0.0) / s2
+        out.append(logaddexp(_LOG_NEAR + (vals[i] - rest), _LOG_FAST + (vals[i + k] - rest)))
+    return out
 
 
 class BeliefDefaults(NamedTuple):
@@ -280,7 +288,7 @@ class GoalBelief:
             self._time -= old_dt
         time = self._time
         velocity = np.array([a / time for a in self._sum]) if time > 0 else np.zeros(self.n_axes)
-        vv = float(velocity @ velocity)
+        vv = float(velocity.dot(velocity))  # the BLAS call of @, cheaper
         k = self.goals.shape[0]
         if not k:
             return self._reading(velocity, vv)

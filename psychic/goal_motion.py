@@ -7,8 +7,9 @@ The dynamic goal, integrated at the sample rate from ``g_0 = X_0``::
          + xi4 S_move sum_k w_k (g_k - g),        w = softmax(-|g - g_k| / proximity)
 
 :func:`goal_step` runs in Python floats: with a few axes and goals numpy's per-call overhead is
-most of the cost, and each elementwise operation is the same IEEE one, while the matrix products,
-``sqrt`` of a dot product and ``expm1`` stay numpy calls on the same operands. So it returns the
+most of the cost, and each elementwise operation is the same IEEE one, while the matrix products
+(``ndarray.dot``: the BLAS calls of ``@`` without the matmul ufunc's overhead) and ``expm1`` stay
+numpy calls on the same operands (a square root is correctly rounded in either). So it returns the
 same bits as :func:`goal_step_reference`, the same step written with numpy arrays throughout
 (tests/test_goals.py compares them).
 
@@ -98,20 +99,22 @@ def goal_step(
     s_move = 1.0 - s_set
     if goals is not None:
         w = goal_weights(g, goals, proximity) if weights is None else weights
-        pull = [s_move * (a - b) for a, b in zip((w @ goals).tolist(), gl, strict=True)]
+        pull = [s_move * (a - b) for a, b in zip(w.dot(goals).tolist(), gl, strict=True)]
     else:
         pull = [s_move * 0.0] * len(gl)
     rows = [
         [s_set * (a - b), s_move * v, leap * v, p] for a, b, v, p in zip(xl, gl, vl, pull, strict=True)
     ]  # goal_features, row by row
-    rate = (np.array(rows) @ xi).tolist()
+    rate = np.array(rows).dot(xi).tolist()
     xi0, xi3 = float(xi[0]), float(xi[3])
     k = xi0 * s_set + (xi3 * (1.0 - s_set) if goals is not None else 0.0)
-    phi = -np.expm1(-k * dt) / k if k * dt > 1e-12 else dt  # numpy's expm1, as the reference
+    # numpy's expm1, as the reference, taken as a Python float: numpy scalars would cost more in
+    # the list steps below (the same IEEE operations either way)
+    phi = -float(np.expm1(-k * dt)) / k if k * dt > 1e-12 else dt
     out = [a + phi * r for a, r in zip(gl, rate, strict=True)]
     ahead = [o - a for o, a in zip(out, xl, strict=True)]
     arr = np.array(ahead)
-    dist = float(np.sqrt(arr @ arr))
+    dist = math.sqrt(arr.dot(arr))  # a square root is correctly rounded in either library
     if dist > reach:
         scale = reach / dist
         out = [a + h * scale for a, h in zip(xl, ahead, strict=True)]

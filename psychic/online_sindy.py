@@ -17,6 +17,11 @@ from typing import Any
 
 import numpy as np
 
+try:  # numpy's einsum without its Python wrapper: the same computation (optimize is off)
+    from numpy._core.multiarray import c_einsum
+except ImportError:  # numpy < 2
+    from numpy.core.multiarray import c_einsum
+
 from ._ssr import NormalEquations, polynomial_features, ssr_normal
 from ._ssr_batch import ssr_normal_many
 from ._ssr_scalar import SMALL_P, ssr_small3, ssr_small_fit
@@ -38,15 +43,16 @@ class StreamingSindy:
         # keeps each axis's QR factor (NormalEquations), whose unbias step stays as accurate as
         # pysindy's lstsq where the sums alone would lose cond(Θ_S)².
         self._ne = [NormalEquations(p, factor=True) for _ in range(d)] if degree >= 3 else None
-        self._gram = np.zeros((d, p, p))
-        self._rhs = np.zeros((d, p))
-        self._yy = np.zeros(d)
+        # The sums of every step, [0] plain and, weighted by dt², [1] over the calm steps and [2]
+        # over the jump steps (per axis), in one array each so that a step adds its terms to all
+        # of them in one numpy operation; the attributes below are views of them.
+        self._sums = (np.zeros((3, d, p, p)), np.zeros((3, d, p)), np.zeros((3, d)))
+        self._gram, self._rhs, self._yy = (a[0] for a in self._sums)
+        self._res_gram, self._res_rhs, self._res_yy = (a[1:] for a in self._sums)
+        self._plain_calm = tuple(a[:2] for a in self._sums)
+        self._calm_w = np.ones((2, 1))  # a calm step's weights (1, dt²), also seen as (2, 1, 1, 1):
+        self._calm_w4 = self._calm_w.reshape(2, 1, 1, 1)  # a view, so one write sets both
         self._n = 0
-        # dt²-weighted sums, [0] over the calm steps and [1] over the jump steps (per axis)
-        self._res_gram = np.zeros((2, d, p, p))
-        self._res_rhs = np.zeros((2, d, p))
-        self._res_yy = np.zeros((2, d))
-        self._calm_sums = (self._res_gram[0], self._res_rhs[0], self._res_yy[0])  # views of [0]
         self.coef = np.zeros((d, p))
         # Small libraries with the default selection rule: the scalar SSR per axis straight from
         # the sums as Python floats (what ssr_normal_many runs for them, without its array work).
@@ -78,25 +84,24 @@ class StreamingSindy:
             for a, ne in enumerate(self._ne):
                 ne.update(theta[a], y[a])
         outer = theta[:, :, None] * theta[:, None, :]
-        self._gram += outer
-        self._rhs += theta * y[:, None]
-        self._yy += y * y
         self._n += 1
-        # The same sums weighted by dt², split by the jump flags (0: calm steps, 1: jumps):
-        # the residual power sum(e²) = sum(dt² (y - θ·w)²) of the current fit, in O(p²).
+        # The plain sums and the same sums weighted by dt², split by the jump flags: the residual
+        # power sum(e²) = sum(dt² (y - θ·w)²) of the current fit, in O(p²). The plain sums' weight
+        # is 1.0 (1.0 * v is v: the same terms).
         w = dt * dt
         if True not in jump.tolist():  # the jump sums would gain exact zeros: left as they are
-            wy = w * y
-            gram, rhs, yy = self._calm_sums
-            gram += w * outer
-            rhs += wy[:, None] * theta
-            yy += wy * y
-            return
-        w2 = np.where(np.stack([~jump, jump]), w, 0.0)  # (2, D)
-        wy = w2 * y
-        self._res_gram += w2[:, :, None, None] * outer
-        self._res_rhs += wy[:, :, None] * theta
-        self._res_yy += wy * y
+            self._calm_w[1] = w
+            wts, wts4 = self._calm_w, self._calm_w4  # (2, 1) and (2, 1, 1, 1)
+            gram, rhs, yy = self._plain_calm
+        else:
+            wts = np.ones((3, jump.shape[0]))
+            wts[1:] = np.where(np.stack([~jump, jump]), w, 0.0)  # (3, D)
+            wts4 = wts[:, :, None, None]
+            gram, rhs, yy = self._sums
+        wy = wts * y
+        gram += wts4 * outer
+        rhs += wy[:, :, None] * theta
+        yy += wy * y
 
     def refit(self) -> None:
         """Re-select the coefficients by SSR on the sums (no-op with fewer steps than terms)."""
@@ -136,8 +141,8 @@ class StreamingSindy:
         """:meth:`residual_power` as Python floats: ``max(yy - 2 w·r + wᵀGw, 0)`` of the sums,
         the two contractions numpy's, the rest elementwise (never -0.0: np.maximum's values)."""
         w = self.coef
-        fit = np.einsum("ap,kap->ka", w, self._res_rhs).tolist()
-        quad = np.einsum("ap,kapq,aq->ka", w, self._res_gram, w).tolist()
+        fit = c_einsum("ap,kap->ka", w, self._res_rhs).tolist()
+        quad = c_einsum("ap,kapq,aq->ka", w, self._res_gram, w).tolist()
         out = []
         for yy, fk, qk in zip(self._res_yy.tolist(), fit, quad, strict=True):
             row = []
@@ -169,6 +174,6 @@ class StreamingSindy:
             return snapshot
 
         def prediction() -> np.ndarray:  # zero-mean jumps: the held-drift density's MAP is its mean
-            return x_now + np.einsum("ap,ap->a", theta, coef) * horizon
+            return x_now + c_einsum("ap,ap->a", theta, coef) * horizon
 
         return {"model": model, "prediction": prediction}

@@ -152,21 +152,29 @@ def _middle_deviations(
     m, n = split, len(srt) - split
     # Take i values from the left run and k + 1 - i from the right: the smallest i whose next
     # right value does not exceed the left run's i-th. The test is true below the answer and
-    # false from it on; at the guess and one below, it usually settles the answer at once.
-    a, b = max(0, k + 1 - n), min(k + 1, m)
-    i = min(max(hint, a + 1), b)
-    if i > a:
-        j = k + 2 - i  # the test at i - 1
-        if j > 0 and srt[split + j - 1] - med > med - srt[split - i]:
-            a = i
-        else:
-            b = i - 1
-    if a < b:
-        j = k + 1 - a  # the test at a
-        if j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - a]:
-            a += 1
-        else:
-            b = a
+    # false from it on. From one window to the next the answer mostly stays or moves by one, so
+    # the tests step out from the guess (by 1, 2, 4, ...) until they bracket it, then bisect.
+    a = k + 1 - n if k + 1 > n else 0  # max(0, k + 1 - n) and min(k + 1, m), without the calls
+    b = k + 1 if k + 1 < m else m
+    i = a if hint < a else (b if hint > b else hint)
+    j = k + 2 - i  # the test at i - 1
+    if i > a and not (j > 0 and srt[split + j - 1] - med > med - srt[split - i]):
+        b = i - 1  # the answer is below the guess: step down
+        i, step = b - 1, 1
+        while i >= a:
+            j = k + 1 - i
+            if j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - i]:
+                a = i + 1
+                break
+            b, i, step = i, i - step, step + step
+    else:  # the answer is at the guess or above: step up
+        a, step = i, 1
+        while i < b:
+            j = k + 1 - i
+            if not (j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - i]):
+                b = i
+                break
+            a, i, step = i + 1, i + step, step + step
     while a < b:
         i = (a + b) // 2
         j = k + 1 - i
@@ -272,7 +280,7 @@ class SettledScore:
                 store.push(rk)
             s_axes.append(_s_settled_scalar(rk, null1, self._mad(store, rk)))
         mean_arr = np.array(mean)
-        speed = math.sqrt(float(mean_arr @ mean_arr))
+        speed = math.sqrt(mean_arr.dot(mean_arr))  # ndarray.dot: the BLAS call of @, cheaper
         v_dir = mean_arr / speed if speed > 0 else np.zeros_like(mean_arr)
         return Settled(s, np.array(s_axes), v_dir, mean_arr)
 

@@ -199,10 +199,9 @@ class SindyOperator(OperatorModel):
         # Every coefficient in one read-only vector in the order of parameter_vector(): the
         # snapshot is frozen, so its vector and structure are formed once, and its term lists
         # (views of the vector) only when something reads them (a controller needs neither).
-        flat = np.concatenate([
-            np.asarray(drift, float).reshape(-1), np.maximum(diffusion, cls.var_floor),
-            np.asarray(jump_rate, float).reshape(-1), np.asarray(jump_var, float).reshape(-1),
-        ])  # fmt: skip
+        # axis=None: each part flattened, without a reshape each.
+        parts = (drift, np.maximum(diffusion, cls.var_floor), jump_rate, jump_var)
+        flat = np.concatenate(parts, axis=None, dtype=float)
         flat.flags.writeable = False
         obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
         obj.axes_ = tuple(axes)
