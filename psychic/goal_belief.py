@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from operator import add, sub
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -144,7 +145,8 @@ def log_evidence_floats(
     c += [_TAIL_FACTOR * ci for ci in c]
     floor = 1e-6 * s  # c at most this: the goal is (about) where the hand is, no motion allowed
     cc, hi, upper, lower = [], [], [], []
-    for vp, ci in zip(v_par + v_par, c, strict=True):
+    for i, vp in enumerate(v_par + v_par):  # (enumerate: zip's strict keyword costs more here)
+        ci = c[i]
         cv = 1.0 if ci <= floor else ci
         h, lo = vp / s, (vp - cv) / s
         cc.append(cv)
@@ -153,12 +155,12 @@ def log_evidence_floats(
         lower.append(-h if lo > 0 else lo)
     m = 2 * k
     ln = log_ndtr(np.array(upper + lower)).tolist()
-    gap = [d if d < -1e-300 else -1e-300 for d in [b - a for a, b in zip(ln[:m], ln[m:], strict=True)]]
+    gap = [d if d < -1e-300 else -1e-300 for d in map(sub, ln[m:], ln[:m])]  # b - a
     logs = np.log(np.array([-q for q in np.expm1(np.array(gap)).tolist()] + cc)).tolist()
     log_s, s2 = math.log(s), s**2
     vals = [
-        -0.5 * (h * h) - _HALF_LOG_2PI - log_s if ci <= floor else a + q - lc
-        for ci, h, a, q, lc in zip(c, hi, ln, logs, logs[m:], strict=False)
+        -0.5 * (h * h) - _HALF_LOG_2PI - log_s if c[i] <= floor else ln[i] + logs[i] - logs[m + i]
+        for i, h in enumerate(hi)
     ]
     out = []
     for i, vp in enumerate(v_par):
@@ -274,17 +276,18 @@ class GoalBelief:
             if self._prev is not None:  # var(d_i - d_{i-1}) = sigma^2 (dt_i + dt_{i-1})
                 last, last_dt = self._prev
                 span = dt + last_dt
-                for w, a, b in zip(self._noise, ds, last, strict=True):
-                    w.push((a - b) * (a - b) / span)
+                for i, w in enumerate(self._noise):  # (enumerate and map: zip's strict keyword
+                    diff = ds[i] - last[i]  # costs more than the arithmetic here)
+                    w.push(diff * diff / span)
             self._prev = (ds, dt)
             self._steps.append((self._t, dt, ds))
-            self._sum = [a + b for a, b in zip(self._sum, ds, strict=True)]
+            self._sum = list(map(add, self._sum, ds))
             self._time += dt
         # The window holds the steps that end within the last evidence_s seconds (the latest
         # non-jump step at least), whether or not the newest step was a jump.
         while len(self._steps) > 1 and self._steps[0][0] <= self._t - self.evidence_s + 1e-9:
             _, old_dt, old = self._steps.popleft()
-            self._sum = [a - b for a, b in zip(self._sum, old, strict=True)]
+            self._sum = list(map(sub, self._sum, old))
             self._time -= old_dt
         time = self._time
         velocity = np.array([a / time for a in self._sum]) if time > 0 else np.zeros(self.n_axes)
@@ -299,7 +302,7 @@ class GoalBelief:
             s = math.sqrt(self.noise_variance() / time + self.speed_floor**2)
             weight = min(dt / self.evidence_s, 1.0)
             ev = log_evidence_floats(x, velocity, vv, s, self.goals, self.theta)
-            logp = [lp + weight * e for lp, e in zip(logp, ev, strict=True)]
+            logp = [lp + weight * ev[i] for i, lp in enumerate(logp)]
         top = max(logp)  # normalise (scipy's logsumexp costs more than the rest here)
         total = sum_like_numpy(np.exp(np.array([lp - top for lp in logp])).tolist())
         norm = top + math.log(total)

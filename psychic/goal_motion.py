@@ -20,6 +20,7 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 from __future__ import annotations
 
 import math
+from operator import sub
 from typing import Any
 
 import numpy as np
@@ -42,8 +43,9 @@ def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarr
         dist = []
         for row in goals.tolist():
             acc = 0.0
-            for a, b in zip(gl, row, strict=True):
-                acc += (a - b) * (a - b)
+            for i, b in enumerate(row):  # (enumerate: zip's strict keyword costs more here)
+                diff = gl[i] - b
+                acc += diff * diff
             dist.append(math.sqrt(acc))
     else:
         dist = [
@@ -99,25 +101,25 @@ def goal_step(
     s_move = 1.0 - s_set
     if goals is not None:
         w = goal_weights(g, goals, proximity) if weights is None else weights
-        pull = [s_move * (a - b) for a, b in zip(w.dot(goals).tolist(), gl, strict=True)]
+        pull = [s_move * (a - gl[i]) for i, a in enumerate(w.dot(goals).tolist())]
     else:
         pull = [s_move * 0.0] * len(gl)
-    rows = [
-        [s_set * (a - b), s_move * v, leap * v, p] for a, b, v, p in zip(xl, gl, vl, pull, strict=True)
-    ]  # goal_features, row by row
+    # goal_features, row by row (enumerate and map: zip's strict keyword costs more than the
+    # arithmetic here)
+    rows = [[s_set * (a - gl[i]), s_move * vl[i], leap * vl[i], pull[i]] for i, a in enumerate(xl)]
     rate = np.array(rows).dot(xi).tolist()
     xi0, xi3 = float(xi[0]), float(xi[3])
     k = xi0 * s_set + (xi3 * (1.0 - s_set) if goals is not None else 0.0)
     # numpy's expm1, as the reference, taken as a Python float: numpy scalars would cost more in
     # the list steps below (the same IEEE operations either way)
     phi = -float(np.expm1(-k * dt)) / k if k * dt > 1e-12 else dt
-    out = [a + phi * r for a, r in zip(gl, rate, strict=True)]
-    ahead = [o - a for o, a in zip(out, xl, strict=True)]
+    out = [a + phi * rate[i] for i, a in enumerate(gl)]
+    ahead = list(map(sub, out, xl))
     arr = np.array(ahead)
     dist = math.sqrt(arr.dot(arr))  # a square root is correctly rounded in either library
     if dist > reach:
         scale = reach / dist
-        out = [a + h * scale for a, h in zip(xl, ahead, strict=True)]
+        out = [a + ahead[i] * scale for i, a in enumerate(xl)]
     if workspace is not None:
         return np.clip(np.array(out), workspace[0], workspace[1])
     return np.array(out)

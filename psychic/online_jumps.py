@@ -110,9 +110,12 @@ class StreamingJumpTest:
             local = [sum_sequential(column) / n for column in recent]
         else:
             local = [0.0] * self.n_axes
-        e = [a - m * dt for a, m in zip(ds, local, strict=True)]
+        # enumerate rather than zip: zip's strict keyword costs more than the arithmetic at D = 3
+        e = [a - local[i] * dt for i, a in enumerate(ds)]
         jump, sync, z = self._flags(e, dt)
-        sign = [_sign(v) for v in z]
+        sign = None  # the residuals' signs matter only on and after a flagged step
+        if self._flagged is not None or True in jump:
+            sign = [_sign(v) for v in z]
         if self._flagged is not None:
             flagged, old_sign, velocity = self._flagged
             kink = [
@@ -127,12 +130,14 @@ class StreamingJumpTest:
                         column.extend([0.5 * (a + b)] * kept)
                 jump = [j and not c for j, c in zip(jump, kink, strict=True)]
                 sync = sync and all(jump)
-        self._flagged = (jump, sign, vel) if any(jump) else None
-        for column, j, m, v in zip(recent, jump, local, vel, strict=True):
-            column.append(m if j else v)
+        jumped = True in jump
+        self._flagged = (jump, sign, vel) if jumped else None
+        for i, column in enumerate(recent):
+            column.append(local[i] if jump[i] else vel[i])
         self.elapsed += dt
-        self._calm_time = [c if j else c + dt for c, j in zip(self._calm_time, jump, strict=True)]
-        self._n_jumps = [n + 1.0 if j else n for n, j in zip(self._n_jumps, jump, strict=True)]
+        self._calm_time = [c if jump[i] else c + dt for i, c in enumerate(self._calm_time)]
+        if jumped:
+            self._n_jumps = [n + 1.0 if jump[i] else n for i, n in enumerate(self._n_jumps)]
         return JumpStep(np.array(e), np.array(jump), sync)
 
     def _flags(self, e: list[float], dt: float) -> tuple[list[bool], bool, list[float]]:
@@ -157,8 +162,9 @@ class StreamingJumpTest:
                 jump[a] = 2 * w.tail_count(u) - 1 <= jump_budget(expected, self.budget_z)
         sync = False
         if dim >= 2:
+            # (the cheaper test of the two first: the same verdict)
             sync = all(jump) or (
-                sum_like_numpy([v * v for v in z]) > self._chi and all(abs(v) >= self.sync_z for v in z)
+                all(abs(v) >= self.sync_z for v in z) and sum_like_numpy([v * v for v in z]) > self._chi
             )
             if sync:
                 jump = [True] * dim

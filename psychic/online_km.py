@@ -74,12 +74,20 @@ def noise_terms(
     steps less one step's diffusion. lambda: jumps per second. Per axis in Python floats
     (numpy's operations, a fraction of its overhead).
     """
-    mean_dt, span = elapsed / max(n_steps, 1), max(elapsed, 1e-300)
+    # max(a, b) written out (Python's max keeps a unless b > a), and enumerate rather than zip:
+    # the calls and zip's strict keyword would cost more than the arithmetic
+    mean_dt = elapsed / (1 if 1 > n_steps else n_steps)
+    span = 1e-300 if 1e-300 > elapsed else elapsed
     s2, jv, lam = [], [], []
-    for c, j, nj, ct in zip(calm, jumps, n_jumps, calm_time, strict=True):
-        v = c / max(ct, 1e-300)
+    for i, c in enumerate(calm):
+        j, nj, ct = jumps[i], n_jumps[i], calm_time[i]
+        v = c / (1e-300 if 1e-300 > ct else ct)
         s2.append(v)
-        jv.append(max(j / max(nj, 1.0) - v * mean_dt, 0.0) if nj > 0 else 0.0)
+        if nj > 0:
+            b = j / (1.0 if 1.0 > nj else nj) - v * mean_dt
+            jv.append(0.0 if 0.0 > b else b)
+        else:
+            jv.append(0.0)
         lam.append(nj / span)
     out = np.array([s2, jv, lam])
     return out[0], out[1], out[2]

@@ -72,7 +72,8 @@ class StreamingSindy:
     def features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Library rows (D, p) of (x_a, g_a), bit-identical to pysindy's products."""
         if self.degree == 1:  # 1, x, g: the values of the products below (x**1 * g**0 == x)
-            return np.array([[1.0, a, b] for a, b in zip(x.tolist(), g.tolist(), strict=True)])
+            gl = g.tolist()  # (enumerate: zip's strict keyword costs more than the rows here)
+            return np.array([[1.0, a, gl[i]] for i, a in enumerate(x.tolist())])
         if self.degree <= 2:  # pow with exponent <= 2 is exact: x**2 == x*x, x**1 * g**1 == x*g
             return x[:, None] ** self.powers[:, 0] * g[:, None] ** self.powers[:, 1]
         return polynomial_features(x, g, self.powers)
@@ -144,12 +145,9 @@ class StreamingSindy:
         fit = c_einsum("ap,kap->ka", w, self._res_rhs).tolist()
         quad = c_einsum("ap,kapq,aq->ka", w, self._res_gram, w).tolist()
         out = []
-        for yy, fk, qk in zip(self._res_yy.tolist(), fit, quad, strict=True):
-            row = []
-            for a, b, c in zip(yy, fk, qk, strict=True):
-                v = a - 2.0 * b + c
-                row.append(v if v > 0.0 else 0.0)
-            out.append(row)
+        for k, yk in enumerate(self._res_yy.tolist()):  # (enumerate: zip's strict keyword costs more)
+            fk, qk = fit[k], quad[k]
+            out.append([v if (v := y - 2.0 * fk[a] + qk[a]) > 0.0 else 0.0 for a, y in enumerate(yk)])
         return out[0], out[1]
 
     def deferred_fields(

@@ -20,6 +20,8 @@ import bisect
 import math
 from collections import deque
 from collections.abc import Sequence
+from functools import reduce
+from operator import add, mul, sub
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -37,6 +39,7 @@ MAD_FLOOR = 0.05
 
 _MAD = 1.482602218505602
 _NULL95_1D = float(np.sqrt(chdtri(1, 0.05)))
+_SQRT2 = math.sqrt(2.0)
 
 
 def _snr(mean: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -254,19 +257,21 @@ class SettledScore:
             return Settled(1.0, np.ones(self.n_axes), zero, zero)
         t0, x0 = last
         step = t - t0
-        v = [(a - b) / step for a, b in zip(xs, x0, strict=True)]
+        # The per-axis steps with map (operator's functions) or enumerate: zip's strict keyword
+        # would cost more than the arithmetic at D = 3.
+        v = [(a - x0[i]) / step for i, a in enumerate(xs)]
         self._steps.append((t, v))
-        s1 = [a + b for a, b in zip(self._sum, v, strict=True)]
-        s2 = [a + b * b for a, b in zip(self._sum2, v, strict=True)]
+        s1 = list(map(add, self._sum, v))
+        s2 = list(map(add, self._sum2, map(mul, v, v)))
         # Same window as window_bounds(..., "causal", min_count=3): within `window_s`, at least 3.
         while len(self._steps) > 3 and self._steps[0][0] <= t - self.window_s + 1e-9:
             _, old = self._steps.popleft()
-            s1 = [a - b for a, b in zip(s1, old, strict=True)]
-            s2 = [a - b * b for a, b in zip(s2, old, strict=True)]
+            s1 = list(map(sub, s1, old))
+            s2 = list(map(sub, s2, map(mul, old, old)))
         self._sum, self._sum2 = s1, s2
         n = len(self._steps)
         mean = [a / n for a in s1]
-        var = [0.0 if 0.0 > (q := b / n - m * m) else q for b, m in zip(s2, mean, strict=True)]  # max(q, 0.0)
+        var = [0.0 if 0.0 > (q := s2[i] / n - m * m) else q for i, m in enumerate(mean)]  # max(q, 0.0)
         r, r_axes = _snr_scalar(mean, var)
         root_n = math.sqrt(n)
         null95 = self._null_d / root_n
@@ -275,7 +280,8 @@ class SettledScore:
         s = _s_settled_scalar(r, null95, self._mad(self._calm, r))
         null1 = _NULL95_1D / root_n
         s_axes = []
-        for store, rk in zip(self._calm_axes, r_axes, strict=True):
+        for i, store in enumerate(self._calm_axes):
+            rk = r_axes[i]
             if rk <= null1:
                 store.push(rk)
             s_axes.append(_s_settled_scalar(rk, null1, self._mad(store, rk)))
@@ -287,32 +293,28 @@ class SettledScore:
 
 def _snr_scalar(mean: list[float], var: list[float]) -> tuple[float, list[float]]:
     """:func:`_snr` for one window, in Python floats (the same operations in the same order)."""
-    speed = math.sqrt(sum_like_numpy([m * m for m in mean]))
+    speed = math.sqrt(sum_like_numpy(list(map(mul, mean, mean))))
     spread = math.sqrt(sum_like_numpy(var) / len(var))
-    tiny = 1e-12 + 1e-9 * max(spread, 0.0)
-    per_axis = [abs(m) / (math.sqrt(v) + tiny) for m, v in zip(mean, var, strict=True)]
+    tiny = 1e-12 + 1e-9 * (0.0 if 0.0 > spread else spread)  # max(spread, 0.0), as Python's max
+    per_axis = [abs(m) / (math.sqrt(var[i]) + tiny) for i, m in enumerate(mean)]
     return speed / (spread + tiny), per_axis
 
 
 def sum_sequential(values: Sequence[float]) -> float:
     """``values[0] + values[1] + ...`` left to right, as numpy reduces the rows of a small 2-D
     array along axis 0 (Python 3.12's ``sum`` compensates the rounding, so it can differ in the
-    last bit)."""
-    items = iter(values)
-    out = next(items)
-    for v in items:
-        out += v
-    return out
+    last bit); ``reduce`` adds them in that order without a Python loop."""
+    return reduce(add, values)
 
 
 def sum_like_numpy(values: Sequence[float]) -> float:
     """``np.sum`` of the 1-D array of ``values``: left to right below eight values (cheaply in
     Python floats), numpy itself from eight on, where its pairwise summation starts."""
     if len(values) < 8:
-        return sum_sequential(values)
+        return reduce(add, values)  # sum_sequential
     return float(np.sum(np.asarray(values, dtype=float)))
 
 
 def _s_settled_scalar(r: float, null95: float, mad: float) -> float:
     """:func:`_s_settled` for one value, in Python floats."""
-    return 0.5 * (1.0 + math.erf((null95 + 2.0 * mad - r) / (math.sqrt(2.0) * mad)))
+    return 0.5 * (1.0 + math.erf((null95 + 2.0 * mad - r) / (_SQRT2 * mad)))
