@@ -364,28 +364,27 @@ class HandProcess:
             lead += (target - lead) * relax
             gain += (lead - gain) * relax
             looked = xi if seen_list is None else seen_list
-            mu = [gain * th * (ga - la) for th, ga, la in zip(theta, g, looked, strict=True)]
-            drift = [dr + m / n_sub for dr, m in zip(drift, mu, strict=True)]
-            xi = [
-                x + m * h + sc * w + aj + sj
-                for x, m, sc, w, aj, sj in zip(
-                    xi, mu, noise_scale, noise.normal[s].tolist(), noise.axis_jump[s].tolist(),
-                    noise.sync_jump[s].tolist(), strict=True,
-                )
-            ]  # fmt: skip
+            # enumerate rather than zip: zip's strict keyword costs more than the arithmetic at D = 3
+            mu = [gain * th * (g[i] - looked[i]) for i, th in enumerate(theta)]
+            drift = [dr + mu[i] / n_sub for i, dr in enumerate(drift)]
+            w, aj, sj = noise.normal[s].tolist(), noise.axis_jump[s].tolist(), noise.sync_jump[s].tolist()
+            xi = [x + mu[i] * h + noise_scale[i] * w[i] + aj[i] + sj[i] for i, x in enumerate(xi)]
         xi, drift = np.array(xi), np.array(drift)
         self._gain, self._lead = gain, lead
         self.x = xi
         self._pending = (dt, noise.hesitation_u)
         one = n_sub == 1  # the reductions over a single substep, written out
         sync = bool(noise.sync_jumped[0] if one else noise.sync_jumped.any())
-        jumped = (noise.axis_jumped[0] if one else noise.axis_jumped.any(axis=0)) | sync
+        axis_jumped = noise.axis_jumped[0] if one else noise.axis_jumped.any(axis=0)
+        # axis_jumped | sync, without numpy's handling of a Python bool operand (dearer than a copy)
+        jumped = np.ones_like(axis_jumped) if sync else axis_jumped.copy()
         jumps = noise.axis_jump + noise.sync_jump
+        displacement = jumps[0] if one else jumps.sum(axis=0)
         return HandStep(
             x=xi,
             goal_index=intent.goal_index,
             jumped=jumped,
-            jump_displacement=jumps[0] if one else jumps.sum(axis=0),
+            jump_displacement=displacement,
             drift=drift,
             synchronous=sync,
             hesitating=intent.hesitating,
