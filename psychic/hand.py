@@ -380,7 +380,9 @@ class HandProcess:
         jumped = np.ones_like(axis_jumped) if sync else axis_jumped.copy()
         jumps = noise.axis_jump + noise.sync_jump
         displacement = jumps[0] if one else jumps.sum(axis=0)
-        return HandStep(
+        # __new__ called directly: calling the class packs the keywords into a dict first.
+        return HandStep.__new__(
+            HandStep,
             x=xi,
             goal_index=intent.goal_index,
             jumped=jumped,

@@ -221,7 +221,9 @@ class SimulatedOperator:
             if self._rng.random() >= self.dropout:
                 self._sample, fresh = (due_t, due_x), True
         sample_t, sample = (np.nan, None) if self._sample is None else self._sample
-        return OperatorStep(
+        # __new__ called directly: calling the class packs the keywords into a dict first.
+        return OperatorStep.__new__(
+            OperatorStep,
             hand=self.hand.copy(),
             sample=None if sample is None else sample.copy(),
             sample_t=float(sample_t),
