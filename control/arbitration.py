@@ -32,6 +32,8 @@ class JumpMemory(NamedTuple):
 
 
 NO_JUMP = JumpMemory(-math.inf, 0.0)
+# numpy's float64 and bool dtypes are single objects: identity tests are enough
+_F64, _BOOL = np.dtype(np.float64), np.dtype(np.bool_)
 
 
 class Arbitration(NamedTuple):
@@ -48,16 +50,23 @@ class Arbitration(NamedTuple):
     memory: JumpMemory
 
 
+def _clamp01(x: float) -> float:
+    """``min(max(x, 0.0), 1.0)`` with the builtins' choices (the first argument on a tie, NaN
+    kept), as two comparisons: the builtins' calls cost more than the rest of a factor."""
+    x = 0.0 if 0.0 > x else x
+    return 1.0 if 1.0 < x else x
+
+
 def confidence_ramp(confidence: float, lo: float, hi: float) -> float:
     """0 below ``lo``, 1 above ``hi``, linear between; 0 for a non-finite confidence."""
     if not math.isfinite(confidence):
         return 0.0
-    return min(max((confidence - lo) / (hi - lo), 0.0), 1.0)
+    return _clamp01((confidence - lo) / (hi - lo))
 
 
 def _finite(value: Any, d: int) -> list[float] | None:
     """``value`` as D finite floats, or None (D is small: Python floats are faster here)."""
-    if type(value) is np.ndarray and value.shape == (d,) and value.dtype == np.float64:
+    if type(value) is np.ndarray and value.dtype is _F64 and value.shape == (d,):
         out = value.tolist()  # the common case, without a conversion
     else:
         try:
@@ -71,6 +80,8 @@ def _finite(value: Any, d: int) -> list[float] | None:
 
 
 def _scalar(value: Any, default: float) -> float:
+    if type(value) is float:  # the common case
+        return value if math.isfinite(value) else default
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -95,7 +106,7 @@ def goal_probabilities(belief: Any) -> Any:
 def _jump_memory(belief: Any, config: MPCConfig, memory: JumpMemory, t_belief: float) -> JumpMemory:
     """The memory after ``belief``: a jump flagged at a newer time replaces or deepens it."""
     jump = getattr(belief, "jump", None)
-    if type(jump) is np.ndarray and jump.dtype == np.bool_ and jump.shape == (config.n_axes,):
+    if type(jump) is np.ndarray and jump.dtype is _BOOL and jump.shape == (config.n_axes,):
         jump = jump.tolist()  # the common case: D booleans, finite by their type
     else:
         jump = _finite(jump, config.n_axes)
@@ -103,21 +114,23 @@ def _jump_memory(belief: Any, config: MPCConfig, memory: JumpMemory, t_belief: f
         return memory
     depth = config.sync_jump_depth if bool(getattr(belief, "synchronous", False)) else config.jump_depth
     left = memory.depth * math.exp(-(t_belief - memory.t) / config.jump_recovery_s)
-    return JumpMemory(t_belief, max(depth, left))
+    return JumpMemory(t_belief, left if left > depth else depth)  # max(depth, left)
 
 
 def _confidence(belief: Any, config: MPCConfig, settled: float) -> tuple[float, float, str]:
     """(confidence, ramp, reason when it is 0) for a known or a discovered goal."""
-    try:
-        index = int(getattr(belief, "goal_index", -1))
-    except (TypeError, ValueError):
-        return 0.0, 0.0, "goal_index not an integer"
+    index = getattr(belief, "goal_index", -1)
+    if type(index) is not int:
+        try:
+            index = int(index)
+        except (TypeError, ValueError):
+            return 0.0, 0.0, "goal_index not an integer"
     if index < 0:
         if not math.isfinite(settled) or settled <= config.disc_settled:
             return (settled if math.isfinite(settled) else 0.0), 0.0, "discovered goal not settled"
         return settled, confidence_ramp(settled, config.disc_settled, 1.0), ""
     probs = goal_probabilities(belief)
-    if type(probs) is np.ndarray and probs.ndim == 1 and probs.dtype == np.float64:
+    if type(probs) is np.ndarray and probs.dtype is _F64 and probs.ndim == 1:
         weights = probs.tolist()  # the common case, without a conversion
     else:
         try:
@@ -201,7 +214,9 @@ def arbitration(
     if memory.depth == 0:
         jump_factor = 1.0
     elif math.isfinite(now):
-        jump_factor = 1.0 - memory.depth * math.exp(-max(now - memory.t, 0.0) / config.jump_recovery_s)
+        since = now - memory.t
+        since = 0.0 if 0.0 > since else since  # max(since, 0.0)
+        jump_factor = 1.0 - memory.depth * math.exp(-since / config.jump_recovery_s)
     else:  # no clock: take the jump as just happened
         jump_factor = 1.0 - memory.depth
 
@@ -220,8 +235,9 @@ def arbitration(
 
     velocity = _finite(getattr(belief, "velocity", None), d)
     speed = math.hypot(*velocity) if velocity is not None else 0.0
-    unsettled = 1.0 - min(max(settled, 0.0), 1.0) if math.isfinite(settled) else 1.0
-    motion_factor = 1.0 - config.motion_depth * unsettled * min(speed / config.fast_speed, 1.0)
+    unsettled = 1.0 - _clamp01(settled) if math.isfinite(settled) else 1.0
+    fast = speed / config.fast_speed
+    motion_factor = 1.0 - config.motion_depth * unsettled * (1.0 if 1.0 < fast else fast)  # min(fast, 1)
 
     yield_factor = 1.0
     origin = _finite(robot, d) if robot is not None else None
@@ -231,11 +247,19 @@ def arbitration(
         to_goal = list(map(operator.sub, goal_list, origin))
         dist = math.hypot(*to_goal)
         if dist > 0:
-            cos = sum(map(operator.mul, velocity, to_goal)) / (speed * dist)
-            yield_factor = 1.0 - max(-cos, 0.0) * min(speed / config.yield_speed, 1.0)
+            against = -sum(map(operator.mul, velocity, to_goal)) / (speed * dist)  # -cos
+            quick = speed / config.yield_speed
+            # 1 - max(-cos, 0) min(speed / yield_speed, 1)
+            yield_factor = 1.0 - (0.0 if 0.0 > against else against) * (1.0 if 1.0 < quick else quick)
+            if not math.isfinite(yield_factor):  # speed or distance beyond float range: no direction
+                yield_factor = 0.0  # and no assistance
 
     alpha = config.alpha_max * ramp * jump_factor * motion_factor * yield_factor
-    alpha = min(max(alpha, 0.0), config.alpha_max) if math.isfinite(alpha) else 0.0
+    if math.isfinite(alpha):  # min(max(alpha, 0.0), alpha_max)
+        alpha = 0.0 if 0.0 > alpha else alpha
+        alpha = config.alpha_max if config.alpha_max < alpha else alpha
+    else:
+        alpha = 0.0
     if alpha == 0:
         why = (
             "alpha_max is 0" if config.alpha_max == 0 else "yielded" if yield_factor == 0 else "after a jump"

@@ -83,6 +83,19 @@ def test_motion_and_opposition():
     assert o.yield_factor == pytest.approx(1 - 0.5 / np.linalg.norm(oblique) * 1.0)
 
 
+
+def test_a_direction_beyond_float_range_gives_no_assistance_and_no_nan():
+    """A finite velocity or position so large that the cosine to the goal overflows (inf / inf):
+    the yield factor is 0, not NaN, and nothing is assisted."""
+    hand = np.array([0.0, 0.0, 0.05])
+    far = np.array([-1e300, -1e300, 0.0])
+    for velocity, robot in (((1e300, 1e300, 0.0), far), ((1e300, -1e300, 0.0), -far)):
+        a = arbitration(belief((1.0, 0, 0), velocity=velocity), CFG, hand=hand, robot=robot)
+        fields = [a.alpha, a.confidence, a.ramp, a.jump_factor, a.motion_factor, a.yield_factor]
+        assert all(math.isfinite(f) for f in fields), a
+        assert a.yield_factor == 0.0 and a.alpha == 0.0 and a.goal is None and a.reason == "yielded"
+    assert arbitration(belief((1.0, 0, 0), velocity=(0.01, 0, 0)), CFG, hand=hand).alpha > 0  # the same, sane
+
 def test_workspace_disc_and_bad_beliefs():
     assert arbitration(belief((1.0, 0, 0), goal=(0.3, 0.25, -0.1)), CFG).alpha == 0  # below the table
     assert arbitration(None, CFG).alpha == 0
