@@ -39,13 +39,11 @@ class RobotState(NamedTuple):
     v: np.ndarray
 
 
-def _index(addresses: list[int]) -> slice | np.ndarray:
-    """``addresses`` as a slice when they are consecutive (the scenes' x, y, z joints are):
-    slicing and copying costs less than gathering by an index array."""
-    start = addresses[0]
-    if addresses == list(range(start, start + len(addresses))):
-        return slice(start, start + len(addresses))
-    return np.array(addresses)
+def _index(addresses: Any) -> np.ndarray:
+    """``addresses`` as an intp index array. numpy gathers (and scatters) a few entries by an intp
+    array faster than it slices and copies them; MuJoCo's int32 addresses would be converted on
+    every use, which costs several times more."""
+    return np.array(addresses, dtype=np.intp)
 
 
 class Physics:
@@ -71,14 +69,15 @@ class Physics:
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self._mujoco = mujoco
         m = self.model
-        self._qadr = _index([int(m.jnt_qposadr[m.joint(f"slide_{a}").id]) for a in "xyz"])
-        self._vadr = _index([int(m.jnt_dofadr[m.joint(f"slide_{a}").id]) for a in "xyz"])
-        self._act = _index([int(m.actuator(f"force_{a}").id) for a in "xyz"])
+        self._qadr = _index([m.jnt_qposadr[m.joint(f"slide_{a}").id] for a in "xyz"])
+        self._vadr = _index([m.jnt_dofadr[m.joint(f"slide_{a}").id] for a in "xyz"])
+        self._act = _index([m.actuator(f"force_{a}").id for a in "xyz"])
         self._gravity = np.array(m.opt.gravity, dtype=float)
         self._has_object = scene.task == "pick-place"
         if self._has_object:
-            self._obj_qadr = m.jnt_qposadr[m.joint("object_free").id]
-            self._obj_vadr = m.jnt_dofadr[m.joint("object_free").id]
+            q, v = m.jnt_qposadr[m.joint("object_free").id], m.jnt_dofadr[m.joint("object_free").id]
+            self._obj_p, self._obj_quat = _index(range(q, q + 3)), _index(range(q + 3, q + 7))
+            self._obj_v = _index(range(v, v + 3))
             self._weld = m.equality("grasp").id
         # Per control period the grasp offset shrinks by this factor (time constant 0.1 s).
         self._centring = float(np.exp(-scene.control_dt / 0.1))
@@ -109,7 +108,7 @@ class Physics:
     @property
     def state(self) -> RobotState:
         """End-effector position and velocity (copies)."""
-        return RobotState(self._qpos[self._qadr].copy(), self._qvel[self._vadr].copy())
+        return RobotState(self._qpos[self._qadr], self._qvel[self._vadr])  # gathers are copies
 
     def robot_state(self) -> np.ndarray:
         """``[p, v]`` (6,), the controllers' ``robot_state``."""
@@ -120,14 +119,13 @@ class Physics:
         if not self._has_object:
             raise ValidationError(f"scene {self.scene.name!r} has no object")
         # From qpos, not xpos: after mj_step, xpos still holds the kinematics of the last substep's start.
-        q = self._qpos[self._obj_qadr : self._obj_qadr + 7]
-        return q[:3].copy(), q[3:].copy()
+        return self._qpos[self._obj_p], self._qpos[self._obj_quat]
 
     def object_velocity(self) -> np.ndarray:
         """The object's linear velocity (3,) m/s."""
         if not self._has_object:
             raise ValidationError(f"scene {self.scene.name!r} has no object")
-        return self._qvel[self._obj_vadr : self._obj_vadr + 3].copy()
+        return self._qvel[self._obj_v]
 
     # --------------------------------------------------------------- grasping
     def grasp(self) -> None:
