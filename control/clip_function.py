@@ -5,6 +5,11 @@ interpreted operations per axis; :class:`CompiledClip` forms the same interval i
 symbolically once per configuration (``if_else``, ``fmin``, ``fmax`` in place of the branches)
 and evaluates them through a CasADi function buffer. ``clip_command`` stays the reference; the
 tests compare the two.
+
+:meth:`CompiledClip.hold` also gives the plan of the clipped command held over the horizon,
+``p + t v + (t²/2) u`` (what :func:`~psychic.control.limits.constant_accel` computes with
+numpy's broadcasting, the same operations in the same order), in the same evaluation: the plan
+of every policy's command, which otherwise costs several numpy calls per step.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .config import MPCConfig
-from .limits import limit_intervals
+from .limits import constant_accel_columns, limit_intervals
 
 __all__ = ["CompiledClip"]
 
@@ -54,6 +59,21 @@ def _build_clip_function(config: MPCConfig) -> Any:
 _cached_clip_function = functools.lru_cache(maxsize=32)(_build_clip_function)
 
 
+@functools.lru_cache(maxsize=32)
+def _hold_function(config: MPCConfig) -> Any:
+    """``clip_and_hold(u, p, v, u_prev, t, half_t2) -> (u_clipped, plan)``: the clip, then the
+    positions (N+1, D) under the clipped command held, row k ``(p + t_k v) + half_t2_k u``. The
+    time columns are inputs, not constants, so that no term is simplified away (at t = 0 numpy
+    still adds ``0 * v``)."""
+    d, n = config.n_axes, config.horizon
+    u, p, v, w = (ca.SX.sym(name, d) for name in ("u", "p", "v", "u_prev"))
+    t, half_t2 = ca.SX.sym("t", n + 1), ca.SX.sym("half_t2", n + 1)
+    held = _clip_function(config)(u, p, v, w)
+    # column-major (D, N+1): the C-ordered (N+1, D) plan
+    plan = ca.horzcat(*[(p + t[k] * v) + half_t2[k] * held for k in range(n + 1)])
+    return ca.Function("clip_and_hold", [u, p, v, w, t, half_t2], [held, plan])
+
+
 class CompiledClip:
     """``clip(u, p, v, u_prev) -> u`` (D,) within the limits of ``config``, as ``clip_command``.
 
@@ -62,6 +82,8 @@ class CompiledClip:
 
     def __init__(self, config: MPCConfig) -> None:
         d = config.n_axes
+        self._config = config
+        self._hold = None  # the clip-and-hold buffer, bound on first use
         self._in = [np.zeros(d) for _ in range(4)]
         self._out = np.zeros(d)
         self._buffer, self._eval = _clip_function(config).buffer()
@@ -74,3 +96,27 @@ class CompiledClip:
         x[0][:], x[1][:], x[2][:], x[3][:] = u, p, v, u_prev
         self._eval()
         return self._out.copy()
+
+    def hold(
+        self, u: np.ndarray, p: np.ndarray, v: np.ndarray, u_prev: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(clip(u, p, v, u_prev), constant_accel(p, v, clipped, N, dt))``: the clipped command
+        and the positions (N+1, D) it leads to when held, in one evaluation (fresh arrays)."""
+        if self._hold is None:
+            self._bind_hold()
+        x = self._hold_in
+        x[0][:], x[1][:], x[2][:], x[3][:] = u, p, v, u_prev
+        self._hold_eval()
+        return self._hold_u.copy(), self._hold_plan.copy()
+
+    def _bind_hold(self) -> None:
+        cfg = self._config
+        d, n = cfg.n_axes, cfg.horizon
+        t, half_t2 = constant_accel_columns(n, cfg.dt)
+        self._hold_in = [np.zeros(d) for _ in range(4)] + [t.ravel().copy(), half_t2.ravel().copy()]
+        self._hold_u, self._hold_plan = np.zeros(d), np.zeros((n + 1, d))
+        self._hold, self._hold_eval = _hold_function(cfg).buffer()
+        for i, arr in enumerate(self._hold_in):
+            self._hold.set_arg(i, memoryview(arr))
+        self._hold.set_res(0, memoryview(self._hold_u))
+        self._hold.set_res(1, memoryview(self._hold_plan))

@@ -111,7 +111,8 @@ class Gate:
         named = (("command", prop.u), ("plan", prop.plan), ("accelerations", prop.accels),
                  ("rollout", prop.rollout))  # fmt: skip
         # one test of all of them (the common case passes), then the first that fails is named
-        if not sane(np.concatenate([a for _, a in named if a is not None], axis=None)):
+        given = [a for _, a in named if a is not None]
+        if not sane(given[0] if len(given) == 1 else np.concatenate(given, axis=None)):
             for name, arr in named:
                 if arr is not None and not sane(arr):
                     return f"{name} not finite or insane"
@@ -158,15 +159,21 @@ class Gate:
             else:
                 fallback = "brake"
                 u = brake_command(v, cfg) if self._has_state else np.zeros(cfg.n_axes)
-        u = self._clip(np.asarray(u, dtype=float), p, v, self.u_prev)
+        u = np.asarray(u, dtype=float)
+        if plan is None and fallback != "shifted" and fallback != "brake":
+            # a policy's command or the operator's, held over the horizon: clip and plan at once
+            # (the values of clip_command and constant_accel)
+            u, plan = self._clip.hold(u, p, v, self.u_prev)
+        else:
+            u = self._clip(u, p, v, self.u_prev)
+            if fallback is not None:
+                plan = self._predict(p, v, u, fallback, rest)
         if fallback is None:
             self._accels, self._age = prop.accels, 0
         elif fallback == "shifted":
             self._age += 1
         else:
             self._accels = None
-        if fallback is not None or plan is None:
-            plan = self._predict(p, v, u, fallback, rest)
         st["fallback"]["none" if fallback is None else fallback] += 1
         self.u_prev = u
         arb = prop.arbitration

@@ -24,8 +24,8 @@ import numpy as np
 from .config import MPCConfig
 
 __all__ = [
-    "SANE_MAGNITUDE", "brake_command", "clip_command", "constant_accel", "integrate", "limit_intervals",
-    "operator_command", "sane",
+    "SANE_MAGNITUDE", "brake_command", "clip_command", "constant_accel", "constant_accel_columns",
+    "integrate", "limit_intervals", "operator_command", "sane",
 ]  # fmt: skip
 
 #: Largest magnitude accepted from a sensor or a solver (metres, m/s, m/s²): of an array's
@@ -128,12 +128,12 @@ def integrate(p0: np.ndarray, v0: np.ndarray, accels: np.ndarray, dt: float) -> 
 def constant_accel(p0: np.ndarray, v0: np.ndarray, u: np.ndarray, n_steps: int, dt: float) -> np.ndarray:
     """Positions (K+1, D) under the acceleration ``u`` held for ``n_steps`` steps of ``dt``:
     ``p0 + t v0 + t² u / 2`` at ``t = k dt`` (what :func:`integrate` gives for constant input)."""
-    t, half_t2 = _time_columns(int(n_steps), float(dt))
+    t, half_t2 = constant_accel_columns(int(n_steps), float(dt))
     return p0 + t * v0 + half_t2 * u
 
 
 @functools.lru_cache(maxsize=16)
-def _time_columns(n_steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def constant_accel_columns(n_steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """``t = k dt`` and ``t²/2`` as read-only (K+1, 1) columns (formed once per horizon and dt)."""
     t = np.arange(n_steps + 1)[:, None] * dt
     half_t2 = 0.5 * t * t

@@ -11,6 +11,7 @@ import psychic.control as pc
 import pytest
 import scipy.sparse as sp
 from psychic.control import MPCConfig, build_qp, clip_command, objective, qp_data
+from psychic.control.limits import constant_accel
 
 import psychic
 
@@ -178,4 +179,12 @@ def test_the_gates_compiled_clip_equals_clip_command(cfg):
         want = clip_command(u, p, v, prev, cfg)
         np.testing.assert_array_equal(clip(u, p, v, prev), want)
         edges += bool(np.any(np.abs(want) == cfg.max_accel))
+        if i % 10 == 0:  # the clipped command held over the horizon: constant_accel's values too
+            if i % 20 == 0:
+                p[i % 3], v[i % 3] = -0.0, -0.0  # signed zeros: nothing simplified away at t = 0
+            held, plan = clip.hold(u, p, v, prev)
+            want = clip_command(u, p, v, prev, cfg)
+            np.testing.assert_array_equal(held, want)
+            expected = constant_accel(p, v, want, cfg.horizon, cfg.dt)
+            assert plan.shape == expected.shape and plan.tobytes() == expected.tobytes()
     assert edges > 5000  # the actuator bound was reached often
