@@ -251,7 +251,8 @@ class GoalBelief:
 
     def _reading(self, velocity: np.ndarray, vv: float | None = None) -> GoalEvidence:
         vv = float(velocity @ velocity) if vv is None else vv
-        reach = max(math.sqrt(vv), self.speed_floor) / self.theta
+        speed = math.sqrt(vv)  # max(speed, speed_floor), as Python's max, without the call
+        reach = (self.speed_floor if self.speed_floor > speed else speed) / self.theta
         return GoalEvidence(np.exp(np.array(self._logp)), self.index, velocity, reach)
 
     def start(self, x: np.ndarray) -> GoalEvidence:
@@ -262,7 +263,7 @@ class GoalBelief:
 
     def noise_variance(self) -> float:
         """The hand's diffusion sigma^2 (m^2/s), averaged over axes (0 until it is known)."""
-        if len(self._noise[0]) < _MIN_NOISE:
+        if len(self._noise[0].srt) < _MIN_NOISE:  # (its list: SortedWindow's __len__ is a call)
             return 0.0
         # np.mean of the medians: their numpy sum over the count
         return sum_like_numpy([w.median() for w in self._noise]) / len(self._noise) / _CHI2_1_MEDIAN
@@ -298,9 +299,10 @@ class GoalBelief:
         h = -math.expm1(-self.hazard * dt)  # a switch within the step
         stay, switch = -self.hazard * dt, math.log(h / k)  # log(1 - h) = -hazard dt
         logp = [logaddexp(stay + lp, switch) for lp in self._logp]
-        if time > 0 and len(self._noise[0]) >= _MIN_EVIDENCE:
+        if time > 0 and len(self._noise[0].srt) >= _MIN_EVIDENCE:
             s = math.sqrt(self.noise_variance() / time + self.speed_floor**2)
-            weight = min(dt / self.evidence_s, 1.0)
+            weight = dt / self.evidence_s
+            weight = 1.0 if 1.0 < weight else weight  # min(weight, 1.0), as Python's min
             ev = log_evidence_floats(x, velocity, vv, s, self.goals, self.theta)
             logp = [lp + weight * ev[i] for i, lp in enumerate(logp)]
         top = max(logp)  # normalise (scipy's logsumexp costs more than the rest here)

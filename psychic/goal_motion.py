@@ -20,7 +20,8 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 from __future__ import annotations
 
 import math
-from operator import sub
+from functools import reduce
+from operator import add, mul, sub
 from typing import Any
 
 import numpy as np
@@ -108,18 +109,22 @@ def goal_step(
     # arithmetic here)
     rows = [[s_set * (a - gl[i]), s_move * vl[i], leap * vl[i], pull[i]] for i, a in enumerate(xl)]
     rate = np.array(rows).dot(xi).tolist()
-    xi0, xi3 = float(xi[0]), float(xi[3])
+    xi0, _, _, xi3 = xi.tolist()
     k = xi0 * s_set + (xi3 * (1.0 - s_set) if goals is not None else 0.0)
     # numpy's expm1, as the reference, taken as a Python float: numpy scalars would cost more in
     # the list steps below (the same IEEE operations either way)
     phi = -float(np.expm1(-k * dt)) / k if k * dt > 1e-12 else dt
     out = [a + phi * rate[i] for i, a in enumerate(gl)]
     ahead = list(map(sub, out, xl))
-    arr = np.array(ahead)
-    dist = math.sqrt(arr.dot(arr))  # a square root is correctly rounded in either library
-    if dist > reach:
-        scale = reach / dist
-        out = [a + ahead[i] * scale for i, a in enumerate(xl)]
+    # numpy's distance (BLAS) decides only near the reach: a sum of squares in floats is within a
+    # few ULPs of its square, far inside the 1e-9 margin, so well inside the reach it is not needed
+    # (below 1e-100 m, where squares underflow, the exact test always)
+    if reduce(add, map(mul, ahead, ahead)) > reach * reach * (1.0 - 1e-9) or reach < 1e-100:
+        arr = np.array(ahead)
+        dist = math.sqrt(arr.dot(arr))  # a square root is correctly rounded in either library
+        if dist > reach:
+            scale = reach / dist
+            out = [a + ahead[i] * scale for i, a in enumerate(xl)]
     if workspace is not None:
         return np.clip(np.array(out), workspace[0], workspace[1])
     return np.array(out)

@@ -281,13 +281,14 @@ class OnlineInference:
         x_prev = self._x
         d = x - x_prev
         theta = self._theta  # (D, p) library rows at (x_prev, g_prev), from the last belief
-        e, jump, sync = self._jumps.update(d, dt)
+        e, flags, sync = self._jumps.update_floats(d.tolist(), dt)
+        jump, jumped = np.array(flags), True in flags
         self._km.update(t, d, dt)
         if self.model == "nll":  # with SINDy the noise terms come from the fit's residual sums
-            self._calm_e2 += np.where(~jump, e**2, 0.0)
-            self._jump_e2 += np.where(jump, e**2, 0.0)
+            e2 = np.array(e) ** 2
+            self._calm_e2 += np.where(~jump, e2, 0.0)
+            self._jump_e2 += np.where(jump, e2, 0.0)
         s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
-        jumped = True in jump.tolist()
         leap = float(np.linalg.norm(np.sqrt(self._jump_var)[jump])) if jumped else 0.0
         self._evidence = ev = self._core.update(x, d, dt, jumped)
         self._g = goal_step(
@@ -312,8 +313,10 @@ class OnlineInference:
         if (
             type(x) is np.ndarray and last is not None and x.dtype == last.dtype and x.shape == last.shape
             and abs(t) <= MAX_TIME_S and t - self._t >= MIN_STEP_S
-            and all(v == 0.0 or MIN_POSITION_M <= abs(v) <= MAX_POSITION_M for v in x.tolist())
         ):  # fmt: skip
+            for v in x.tolist():  # a loop: a generator in all() would cost more than the tests
+                if not (MIN_POSITION_M <= abs(v) <= MAX_POSITION_M or v == 0.0):
+                    return check_sample("x", x, t, self._t)
             return x
         return check_sample("x", x, t, self._t)
 

@@ -25,13 +25,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from functools import reduce
+from operator import add
 from typing import NamedTuple
 
 import numpy as np
 from scipy.special import chdtri
 
 from .jumps import jump_budget
-from .settle import SortedWindow, sum_like_numpy, sum_sequential
+from .settle import SortedWindow, sum_like_numpy
 
 __all__ = ["JumpStep", "StreamingJumpTest"]
 
@@ -100,14 +102,19 @@ class StreamingJumpTest:
 
     def update(self, d: np.ndarray, dt: float) -> JumpStep:
         """Test the step with increment ``d`` (D,) (m) over ``dt`` seconds."""
-        ds = d.tolist()
+        e, jump, sync = self.update_floats(d.tolist(), dt)
+        return JumpStep(np.array(e), np.array(jump), sync)
+
+    def update_floats(self, ds: list[float], dt: float) -> tuple[list[float], list[bool], bool]:
+        """:meth:`update` with the increment and the verdict as Python lists (residual, jump
+        flags, synchronous), for a caller that works in floats."""
         vel = [a / dt for a in ds]
         recent = self._recent
         n = len(recent[0])
         if n >= 3 and self.n_axes == 1:  # numpy sums one column pairwise from 8 rows
             local = np.mean([[v] for v in recent[0]], axis=0).tolist()
         elif n >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
-            local = [sum_sequential(column) / n for column in recent]
+            local = [reduce(add, column) / n for column in recent]  # sum_sequential, without its call
         else:
             local = [0.0] * self.n_axes
         # enumerate rather than zip: zip's strict keyword costs more than the arithmetic at D = 3
@@ -138,7 +145,7 @@ class StreamingJumpTest:
         self._calm_time = [c if jump[i] else c + dt for i, c in enumerate(self._calm_time)]
         if jumped:
             self._n_jumps = [n + 1.0 if jump[i] else n for i, n in enumerate(self._n_jumps)]
-        return JumpStep(np.array(e), np.array(jump), sync)
+        return e, jump, sync
 
     def _flags(self, e: list[float], dt: float) -> tuple[list[bool], bool, list[float]]:
         root_dt = math.sqrt(dt)

@@ -43,7 +43,7 @@ class StreamingKM:
         """The window's raw moments ``M1, M2, M4, M6`` (4, D), a new array; None before the first step."""
         if not self._steps:
             return None
-        return self._sum / max(self._time, 1e-300)
+        return self._sum / (1e-300 if 1e-300 > self._time else self._time)  # max(time, 1e-300)
 
     def summary(self) -> KMSummary:
         """The window's moments and eq 8–9 parameters (zeros before the first step)."""

@@ -72,8 +72,11 @@ class StreamingSindy:
     def features(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Library rows (D, p) of (x_a, g_a), bit-identical to pysindy's products."""
         if self.degree == 1:  # 1, x, g: the values of the products below (x**1 * g**0 == x)
-            gl = g.tolist()  # (enumerate: zip's strict keyword costs more than the rows here)
-            return np.array([[1.0, a, gl[i]] for i, a in enumerate(x.tolist())])
+            theta = np.empty((x.shape[0], 3))  # filled by column: cheaper than from nested lists
+            theta[:, 0] = 1.0
+            theta[:, 1] = x
+            theta[:, 2] = g
+            return theta
         if self.degree <= 2:  # pow with exponent <= 2 is exact: x**2 == x*x, x**1 * g**1 == x*g
             return x[:, None] ** self.powers[:, 0] * g[:, None] ** self.powers[:, 1]
         return polynomial_features(x, g, self.powers)

@@ -119,21 +119,20 @@ class SortedWindow:
 
     def median_mad(self) -> tuple[float, float]:
         """Median and normal-consistent MAD (``1.4826 median|v - median|``) of the window."""
-        if self._robust is None:
-            self._robust = self._median_mad()
-        return self._robust
-
-    def _median_mad(self) -> tuple[float, float]:
-        # The deviations |v - median| of the sorted values are two sorted runs, falling to the
-        # left of the median and rising to its right: the two middle order statistics of their
-        # union are found by bisection (O(log n)), the same values np.partition would select.
-        srt = self.srt
-        n = len(srt)
-        lo, hi = (n - 1) // 2, n // 2
-        med = 0.5 * (srt[lo] + srt[hi])
-        split = bisect.bisect_left(srt, med)
-        total, self._hint = _middle_deviations(srt, split, med, lo, hi > lo, self._hint)
-        return med, _MAD * 0.5 * total
+        robust = self._robust
+        if robust is None:  # computed once per window
+            # The deviations |v - median| of the sorted values are two sorted runs, falling to
+            # the left of the median and rising to its right: the two middle order statistics of
+            # their union are found by bisection (O(log n)), the same values np.partition would
+            # select.
+            srt = self.srt
+            n = len(srt)
+            lo, hi = (n - 1) // 2, n // 2
+            med = 0.5 * (srt[lo] + srt[hi])
+            split = bisect.bisect_left(srt, med)
+            total, self._hint = _middle_deviations(srt, split, med, lo, hi > lo, self._hint)
+            self._robust = robust = (med, _MAD * 0.5 * total)
+        return robust
 
     def tail_count(self, v: float) -> int:
         """Window values at least as extreme as ``v`` on its side (``v`` itself included)."""
