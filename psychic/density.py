@@ -24,6 +24,7 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -125,50 +126,62 @@ def _normal_limit(x, mean, var, n_jumps, jump_mean, jump_var) -> np.ndarray:
     return -0.5 * (_LOG_2PI + np.log(v) + (x - m) ** 2 / v)
 
 
+@functools.lru_cache(maxsize=4096)
+def _log_factorial(k: int) -> float:
+    """log k! (gammaln(k + 1)), kept per k: the series asks for the same few every call."""
+    return gammaln(k + 1.0)
+
+
 def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float) -> np.ndarray:
     """The Poisson series over its window, extended point by point into the far tails (1-D arrays)."""
-    log_nj = np.log(np.where(n_jumps > 0, n_jumps, 1.0))
+    positive = n_jumps > 0
+    # log n_jumps, -inf where there are no jumps: k log_nj - n_jumps - log k! is then _log_poisson's
+    # value for every k >= 1 without its np.where (-inf - 0 - log k! = -inf; where n_jumps is NaN
+    # or -inf it is NaN instead of -inf, and a NaN term is -inf either way).
+    log_nj = np.where(positive, np.log(np.where(positive, n_jumps, 1.0)), -np.inf)
     log_tail = float(np.log(tail)) - 2.0
+    columns = (x, mean, var, n_jumps, log_nj, jump_mean, jump_var)
 
-    def term(k: int, sel: slice | np.ndarray = slice(None)) -> np.ndarray:
-        # A component pushed to infinity (k jump_mean or k jump_var overflowing) holds no density.
-        with np.errstate(over="ignore", invalid="ignore"):
-            v = var[sel] + k * jump_var[sel]
-            m = mean[sel] + k * jump_mean[sel]
-            out = _log_poisson(k, n_jumps[sel], log_nj[sel]) - 0.5 * (
-                _LOG_2PI + np.log(v) + (x[sel] - m) ** 2 / v
-            )
-        return np.where(np.isnan(out), -np.inf, out)
+    def term(k: int, sel: np.ndarray | None = None) -> np.ndarray:
+        xs, ms, vs, nj, lnj, jm, jv = columns if sel is None else (a[sel] for a in columns)
+        v = vs + k * jv
+        m = ms + k * jm
+        log_p = -nj if k == 0 else k * lnj - nj - _log_factorial(k)
+        out = log_p - 0.5 * (_LOG_2PI + np.log(v) + (xs - m) ** 2 / v)
+        # A component pushed to infinity (k jump_mean or k jump_var overflowing) holds no density:
+        # fmax turns its NaN into -inf and leaves every other value as it is.
+        return np.fmax(out, -np.inf)
 
     k_lo, k_hi = _window(n_jumps, tail)
-    acc = np.full(x.shape, -np.inf)
-    for k in range(k_lo, k_hi + 1):
-        last = term(k)
-        acc = np.logaddexp(acc, last)
-    if not np.any(n_jumps > 0):
-        return acc
-    # Beyond the prior's window, keep adding terms where they are still significant: far from the
-    # mean, more (or fewer) jumps explain a point better, so a cut by prior mass alone would be
-    # wrong in the tails. Each point stops on its own, so a value does not depend on the batch.
-    first = term(k_lo) if k_lo > 0 else None
-    for step, edge, k in ((1, last, k_hi + 1), (-1, first, k_lo - 1)):
-        if edge is None:
-            continue
-        with np.errstate(invalid="ignore"):
-            idx = np.flatnonzero((n_jumps > 0) & (edge - acc > log_tail))
-        extra = 0
-        while idx.size and k >= 0:
-            if extra >= MAX_EXTRA_TERMS:
-                raise SolverError(
-                    f"x: {idx.size} point(s) lie so far in the jump tail that the Poisson series does "
-                    f"not converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
-                )
-            t = term(k, idx)
-            acc[idx] = np.logaddexp(acc[idx], t)
-            with np.errstate(invalid="ignore"):
+    # One errstate for both loops (not one per term, which cost as much as two of the term's
+    # operations): overflow and invalid values arise only inside term and in the tail tests.
+    with np.errstate(over="ignore", invalid="ignore"):
+        acc = np.full(x.shape, -np.inf)
+        for k in range(k_lo, k_hi + 1):
+            last = term(k)
+            acc = np.logaddexp(acc, last)
+        if not positive.any():
+            return acc
+        # Beyond the prior's window, keep adding terms where they are still significant: far from
+        # the mean, more (or fewer) jumps explain a point better, so a cut by prior mass alone would
+        # be wrong in the tails. Each point stops on its own, so a value does not depend on the batch.
+        first = term(k_lo) if k_lo > 0 else None
+        for step, edge, k in ((1, last, k_hi + 1), (-1, first, k_lo - 1)):
+            if edge is None:
+                continue
+            idx = np.flatnonzero(positive & (edge - acc > log_tail))
+            extra = 0
+            while idx.size and k >= 0:
+                if extra >= MAX_EXTRA_TERMS:
+                    raise SolverError(
+                        f"x: {idx.size} point(s) lie so far in the jump tail that the Poisson series "
+                        f"does not converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
+                    )
+                t = term(k, idx)
+                acc[idx] = np.logaddexp(acc[idx], t)
                 idx = idx[t - acc[idx] > log_tail]
-            k += step
-            extra += 1
+                k += step
+                extra += 1
     return acc
 
 
