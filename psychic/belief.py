@@ -98,22 +98,39 @@ class Belief:
         obj.__dict__.update(values, _lazy=dict(lazy))  # frozen: no __setattr__
         return obj
 
-    def __getattr__(self, name: str) -> Any:
-        # Reached only when normal lookup fails: a deferred field not yet computed.
-        state = self.__dict__
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle and copy the computed values, never the callables."""
+        for name in list(self.__dict__.get("_lazy", ())):
+            getattr(self, name)
+        return {k: v for k, v in self.__dict__.items() if k != "_lazy"}
+
+
+class _Deferred:
+    """A field that :meth:`Belief.deferred` may leave to a callable: computed on first read and
+    kept in the belief's ``__dict__``. A non-data descriptor, so a value in the ``__dict__`` (an
+    eager belief's, or one computed before) is found first and this is not called again: a
+    belief needs no ``__getattr__``, whose failed lookup first would cost every read."""
+
+    __slots__ = ("name",)
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Belief | None, cls: type | None = None) -> Any:
+        if obj is None:
+            return self
+        name, state = self.name, obj.__dict__
         factory = state.get("_lazy", {}).get(name)
         if factory is None:
             if name in state:  # computed by another thread in the meantime
                 return state[name]
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+            raise AttributeError(f"{type(obj).__name__!r} object has no attribute {name!r}")
         # Kept until the value is stored, so a concurrent reader computes it too (the same
         # value) instead of finding neither; the first stored value is the one every reader sees.
         value = state.setdefault(name, factory())
         state["_lazy"].pop(name, None)
         return value
 
-    def __getstate__(self) -> dict[str, Any]:
-        """Pickle and copy the computed values, never the callables."""
-        for name in list(self.__dict__.get("_lazy", ())):
-            getattr(self, name)
-        return {k: v for k, v in self.__dict__.items() if k != "_lazy"}
+
+for _name in ("km", "model", "prediction"):  # the fields a deferred belief computes when read
+    setattr(Belief, _name, _Deferred(_name))

@@ -154,9 +154,10 @@ def log_evidence_floats(
         upper.append(-lo if lo > 0 else h)
         lower.append(-h if lo > 0 else lo)
     m = 2 * k
-    ln = log_ndtr(np.array(upper + lower)).tolist()
+    # (the ufuncs take the lists as np.array would make them, without the extra call)
+    ln = log_ndtr(upper + lower).tolist()
     gap = [d if d < -1e-300 else -1e-300 for d in map(sub, ln[m:], ln[:m])]  # b - a
-    logs = np.log(np.array([-q for q in np.expm1(np.array(gap)).tolist()] + cc)).tolist()
+    logs = np.log([-q for q in np.expm1(gap).tolist()] + cc).tolist()
     log_s, s2 = math.log(s), s**2
     vals = [
         -0.5 * (h * h) - _HALF_LOG_2PI - log_s if c[i] <= floor else ln[i] + logs[i] - logs[m + i]
@@ -253,7 +254,8 @@ class GoalBelief:
         vv = float(velocity @ velocity) if vv is None else vv
         speed = math.sqrt(vv)  # max(speed, speed_floor), as Python's max, without the call
         reach = (self.speed_floor if self.speed_floor > speed else speed) / self.theta
-        return GoalEvidence(np.exp(np.array(self._logp)), self.index, velocity, reach)
+        # (np.exp takes the list as np.array would make it)
+        return GoalEvidence(np.exp(self._logp), self.index, velocity, reach)
 
     def start(self, x: np.ndarray) -> GoalEvidence:
         """The first sample: the prior, labelled with the goal nearest the hand."""
@@ -306,7 +308,7 @@ class GoalBelief:
             ev = log_evidence_floats(x, velocity, vv, s, self.goals, self.theta)
             logp = [lp + weight * ev[i] for i, lp in enumerate(logp)]
         top = max(logp)  # normalise (scipy's logsumexp costs more than the rest here)
-        total = sum_like_numpy(np.exp(np.array([lp - top for lp in logp])).tolist())
+        total = sum_like_numpy(np.exp([lp - top for lp in logp]).tolist())
         norm = top + math.log(total)
         self._logp = logp = [lp - norm for lp in logp]
         top = max(logp)

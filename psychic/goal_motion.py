@@ -54,7 +54,7 @@ def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarr
             for row in goals.tolist()
         ]
     low = min(dist)
-    w = np.exp(np.array([-(d - low) / proximity for d in dist]))
+    w = np.exp([-(d - low) / proximity for d in dist])  # (the list as np.array would make it)
     return w / sum_like_numpy(w.tolist())
 
 

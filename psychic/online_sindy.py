@@ -108,7 +108,10 @@ class StreamingSindy:
         yy += wy * y
 
     def refit(self) -> None:
-        """Re-select the coefficients by SSR on the sums (no-op with fewer steps than terms)."""
+        """Re-select the coefficients by SSR on the sums (no-op with fewer steps than terms).
+
+        A refit binds ``coef`` to a new array and never writes the old one: a belief's snapshot
+        keeps the coefficients of its step without a copy."""
         p = self.powers.shape[0]
         if self._n <= p:
             return  # fewer samples than library terms
@@ -122,19 +125,21 @@ class StreamingSindy:
                     # ssr_small_fit, its three-term path called directly
                     row = None if three is None else ssr_small3(gram, rhs, yy, *three)
                     rows[a] = ssr_small_fit(gram, rhs, yy, **opts) if row is None else row
-            self.coef[:] = rows
+            self.coef = np.array(rows, dtype=float)
             return
         # An axis whose library still has an all-zero column (a goal coordinate of exactly 0 so
         # far) waits: column normalisation would divide by zero (pysindy returns NaN there).
         ok = np.all(np.einsum("app->ap", self._gram) > 0, axis=1)
         if not ok.any():
             return
+        coef = self.coef.copy()
         if self._ne is not None:
             for a in np.flatnonzero(ok):
                 ne = self._ne[a]
-                self.coef[a] = ssr_normal(ne.gram, ne.rhs, ne.yy, ne.n, factor=ne.factor, **self.ssr)
-            return
-        self.coef[ok] = ssr_normal_many(self._gram[ok], self._rhs[ok], self._yy[ok], self._n, **self.ssr)
+                coef[a] = ssr_normal(ne.gram, ne.rhs, ne.yy, ne.n, factor=ne.factor, **self.ssr)
+        else:
+            coef[ok] = ssr_normal_many(self._gram[ok], self._rhs[ok], self._yy[ok], self._n, **self.ssr)
+        self.coef = coef
 
     def residual_power(self) -> tuple[np.ndarray, np.ndarray]:
         """``sum(e²)`` (D,) (m²) of the current fit over the calm steps and over the jump steps."""
@@ -160,7 +165,7 @@ class StreamingSindy:
         stream's noise terms ``(sigma², lambda, sigma_b²)``, each (D,)) and ``prediction`` (the
         MAP position ``horizon`` seconds ahead of ``x`` with library rows ``theta`` (D, p)), from
         this step's values whatever the stream does later."""
-        coef, x_now = self.coef.copy(), x.copy()  # refits write coef in place
+        coef, x_now = self.coef, x.copy()  # (refits bind coef anew, never write it)
         powers, degree, (s2, lam, jv) = self.powers, self.degree, noise
         dim = x.shape[0]
 

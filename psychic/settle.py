@@ -236,16 +236,23 @@ class SettledScore:
         self._calm_axes = [SortedWindow(self.history) for _ in range(d)]
         self._last: tuple[float, list[float]] | None = None
 
-    def _mad(self, store: SortedWindow, fallback: float) -> float:
+    def _score(self, store: SortedWindow, r: float, null95: float) -> float:
+        """:func:`_s_settled` of the SNR ``r`` in Python floats, with the robust spread of
+        ``store``, its calm history (which ``r`` joins when at most the null's ``null95``)."""
+        if r <= null95:
+            store.push(r)
         # max(mad, mad_floor * max(med, 1e-12), 1e-12) written out (Python's max: a later value
-        # replaces the current one only when it is larger), as _robust
+        # replaces the current one only when it is larger), as _robust; with fewer than five
+        # calm values, of r itself
         if len(store.srt) < 5:
-            low = self.mad_floor * (1e-12 if 1e-12 > fallback else fallback)
-            return 1e-12 if 1e-12 > low else low
-        med, mad = store.median_mad()
-        low = self.mad_floor * (1e-12 if 1e-12 > med else med)
-        mad = low if low > mad else mad
-        return 1e-12 if 1e-12 > mad else mad
+            low = self.mad_floor * (1e-12 if 1e-12 > r else r)
+            mad = 1e-12 if 1e-12 > low else low
+        else:
+            med, mad = store.median_mad()
+            low = self.mad_floor * (1e-12 if 1e-12 > med else med)
+            mad = low if low > mad else mad
+            mad = 1e-12 if 1e-12 > mad else mad
+        return 0.5 * (1.0 + math.erf((null95 + 2.0 * mad - r) / (_SQRT2 * mad)))
 
     def update(self, t: float, x: np.ndarray) -> Settled:
         """Add the hand position ``x`` (D,) (m) at time ``t`` (s), after the previous sample."""
@@ -273,17 +280,9 @@ class SettledScore:
         var = [0.0 if 0.0 > (q := s2[i] / n - m * m) else q for i, m in enumerate(mean)]  # max(q, 0.0)
         r, r_axes = _snr_scalar(mean, var)
         root_n = math.sqrt(n)
-        null95 = self._null_d / root_n
-        if r <= null95:
-            self._calm.push(r)
-        s = _s_settled_scalar(r, null95, self._mad(self._calm, r))
+        s = self._score(self._calm, r, self._null_d / root_n)
         null1 = _NULL95_1D / root_n
-        s_axes = []
-        for i, store in enumerate(self._calm_axes):
-            rk = r_axes[i]
-            if rk <= null1:
-                store.push(rk)
-            s_axes.append(_s_settled_scalar(rk, null1, self._mad(store, rk)))
+        s_axes = [self._score(store, r_axes[i], null1) for i, store in enumerate(self._calm_axes)]
         mean_arr = np.array(mean)
         speed = math.sqrt(mean_arr.dot(mean_arr))  # ndarray.dot: the BLAS call of @, cheaper
         v_dir = mean_arr / speed if speed > 0 else np.zeros_like(mean_arr)
@@ -312,8 +311,3 @@ def sum_like_numpy(values: Sequence[float]) -> float:
     if len(values) < 8:
         return reduce(add, values)  # sum_sequential
     return float(np.sum(np.asarray(values, dtype=float)))
-
-
-def _s_settled_scalar(r: float, null95: float, mad: float) -> float:
-    """:func:`_s_settled` for one value, in Python floats."""
-    return 0.5 * (1.0 + math.erf((null95 + 2.0 * mad - r) / (_SQRT2 * mad)))

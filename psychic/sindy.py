@@ -199,9 +199,9 @@ class SindyOperator(OperatorModel):
         # Every coefficient in one read-only vector in the order of parameter_vector(): the
         # snapshot is frozen, so its vector and structure are formed once, and its term lists
         # (views of the vector) only when something reads them (a controller needs neither).
-        # axis=None: each part flattened, without a reshape each.
-        parts = (drift, np.maximum(diffusion, cls.var_floor), jump_rate, jump_var)
-        flat = np.concatenate(parts, axis=None, dtype=float)
+        flat = np.concatenate((  # (the (D,) terms as given: concatenate takes them as they are)
+            np.asarray(drift, float).ravel(), np.maximum(diffusion, cls.var_floor), jump_rate, jump_var
+        ))  # fmt: skip
         flat.flags.writeable = False
         obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
         obj.axes_ = tuple(axes)
