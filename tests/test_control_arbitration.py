@@ -83,7 +83,6 @@ def test_motion_and_opposition():
     assert o.yield_factor == pytest.approx(1 - 0.5 / np.linalg.norm(oblique) * 1.0)
 
 
-
 def test_a_direction_beyond_float_range_gives_no_assistance_and_no_nan():
     """A finite velocity or position so large that the cosine to the goal overflows (inf / inf):
     the yield factor is 0, not NaN, and nothing is assisted."""
@@ -95,6 +94,7 @@ def test_a_direction_beyond_float_range_gives_no_assistance_and_no_nan():
         assert all(math.isfinite(f) for f in fields), a
         assert a.yield_factor == 0.0 and a.alpha == 0.0 and a.goal is None and a.reason == "yielded"
     assert arbitration(belief((1.0, 0, 0), velocity=(0.01, 0, 0)), CFG, hand=hand).alpha > 0  # the same, sane
+
 
 def test_workspace_disc_and_bad_beliefs():
     assert arbitration(belief((1.0, 0, 0), goal=(0.3, 0.25, -0.1)), CFG).alpha == 0  # below the table
