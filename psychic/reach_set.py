@@ -7,6 +7,7 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from numbers import Real
 from typing import Any, NamedTuple
 
@@ -112,7 +113,12 @@ class ReachSet:
         return self.logp_per_horizon[int(hit[0])]
 
     def voxel_volume(self) -> np.ndarray:
-        """Volume (m^D) of each voxel, shape (N_1, ..., N_D)."""
+        """Volume (m^D) of each voxel, shape (N_1, ..., N_D) (read-only)."""
+        return self._volume
+
+    @cached_property
+    def _volume(self) -> np.ndarray:
+        # Formed once per set: every density and credible region of its horizons uses it.
         vol = np.ones(())
         for n, a in enumerate(self.axes):
             vol = vol * _cell_widths(a).reshape((1,) * n + (-1,) + (1,) * (self.ndim - n - 1))
