@@ -91,11 +91,14 @@ class Belief:
     km_moments: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
-    def deferred(cls, lazy: dict[str, Callable[[], Any]], **values: Any) -> Belief:
+    def deferred(cls, lazy: dict[str, Callable[[], Any]], values: dict[str, Any]) -> Belief:
         """A belief with the fields in ``lazy`` computed by their callables on first access
-        (then kept), the others given in ``values`` (trusted: no checks)."""
+        (then kept), the others given in the dict ``values`` (trusted: no checks; a dict rather
+        than keywords, which a call would pack into one first)."""
         obj = object.__new__(cls)
-        obj.__dict__.update(values, _lazy=dict(lazy))  # frozen: no __setattr__
+        state = obj.__dict__  # frozen: no __setattr__
+        state.update(values)
+        state["_lazy"] = dict(lazy)
         return obj
 
     def __getstate__(self) -> dict[str, Any]:

@@ -265,10 +265,14 @@ class GoalBelief:
 
     def noise_variance(self) -> float:
         """The hand's diffusion sigma^2 (m^2/s), averaged over axes (0 until it is known)."""
-        if len(self._noise[0].srt) < _MIN_NOISE:  # (its list: SortedWindow's __len__ is a call)
+        n = len(self._noise[0].srt)  # (its list: SortedWindow's __len__ is a call)
+        if n < _MIN_NOISE:
             return 0.0
-        # np.mean of the medians: their numpy sum over the count
-        return sum_like_numpy([w.median() for w in self._noise]) / len(self._noise) / _CHI2_1_MEDIAN
+        # np.mean of the medians (SortedWindow.median of each; the windows fill together, so they
+        # share n): their numpy sum over the count
+        lo, hi = (n - 1) // 2, n // 2
+        medians = [0.5 * (w.srt[lo] + w.srt[hi]) for w in self._noise]
+        return sum_like_numpy(medians) / len(self._noise) / _CHI2_1_MEDIAN
 
     def update(self, x: np.ndarray, d: np.ndarray, dt: float, jump: bool) -> GoalEvidence:
         """The hand at ``x`` (D,) (m) after the step ``d`` (D,) of ``dt`` seconds; ``jump``: the

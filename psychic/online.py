@@ -237,6 +237,7 @@ class OnlineInference:
         self._calm_e2 = np.zeros(d)
         self._jump_e2 = np.zeros(d)
         self._core = GoalBelief(self.goals, d, **self.belief_params)
+        self._goal_rows = None if self.goals is None else list(self.goals)  # views, formed once
         self._evidence = self._core.start(x)
         self._g = x.copy() if self._box is None else np.clip(x, self._box[0], self._box[1])
         self._goal, self._index = self._strategy(x, self._g)
@@ -250,12 +251,12 @@ class OnlineInference:
             self._nll.update(t, x)
 
     def _strategy(self, x: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, int]:
-        if self.mode == "det":  # goal_label's det rule: the goal belief's label
-            idx = int(self._evidence.index)
-            return self.goals[idx], idx
+        if self.mode == "det":  # goal_label's det rule: the goal belief's label (an int)
+            idx = self._evidence.index
+            return self._goal_rows[idx], idx
         det = np.array([self._evidence.index])
         idx = int(goal_label(self.mode, x[None], g[None], self.goals, self.match_radius, det)[0])
-        goal = g.copy() if self.mode == "disc" else self.goals[idx]
+        goal = g.copy() if self.mode == "disc" else self._goal_rows[idx]
         return goal, idx
 
     # ----------------------------------------------------------------- update
@@ -267,14 +268,12 @@ class OnlineInference:
             raise ValidationError(f"t: expected a time in seconds, got {t!r}") from None
         if not math.isfinite(t):
             raise ValidationError(f"t: expected a finite time, got {t}")
-        x = self._checked(t, x)  # finite, real, in the domain, a step >= 1 us
+        x = self._checked(t, x)  # finite, real, in the domain, a step >= 1 us, the first's shape
         if self._x is None:
             self._start(t, x)
             self._t, self._x = t, x
             s, s_axes, _, self._velocity = self._settle.update(t, x)
             return self._belief(t, x, np.zeros(x.shape[0], dtype=bool), False, s, s_axes)
-        if x.shape != self._x.shape:
-            raise ValidationError(f"x: expected shape {self._x.shape} like the first sample, got {x.shape}")
         dt = t - self._t
         if not dt > 0:
             raise ValidationError(f"t: expected times to increase, got {t} after {self._t}")
@@ -307,8 +306,8 @@ class OnlineInference:
         return self._belief(t, x, jump, sync, s, s_axes)
 
     def _checked(self, t: float, x: Any) -> np.ndarray:
-        """``check_sample``'s verdict on the sample: for a float64 array like the last sample with
-        every value in the domain, cheaply (the array itself, as check_sample returns it)."""
+        """``check_sample``'s verdict on the sample (and the first's shape): cheaply for a float64
+        array like the last sample with every value in the domain (the array itself)."""
         last = self._x
         if (
             type(x) is np.ndarray and last is not None and x.dtype == last.dtype and x.shape == last.shape
@@ -316,9 +315,13 @@ class OnlineInference:
         ):  # fmt: skip
             for v in x.tolist():  # a loop: a generator in all() would cost more than the tests
                 if not (MIN_POSITION_M <= abs(v) <= MAX_POSITION_M or v == 0.0):
-                    return check_sample("x", x, t, self._t)
-            return x
-        return check_sample("x", x, t, self._t)
+                    break  # out of the domain: check_sample names the problem
+            else:
+                return x
+        x = check_sample("x", x, t, self._t)
+        if last is not None and x.shape != last.shape:
+            raise ValidationError(f"x: expected shape {last.shape} like the first sample, got {x.shape}")
+        return x
 
     def _noise_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """sigma², sigma_b² and lambda (D,) of the stream so far (:func:`psychic.online_km.noise_terms`):
@@ -368,22 +371,24 @@ class OnlineInference:
         # from these values when first read: a loop that reads none of them skips their cost.
         return Belief.deferred(
             lazy,
-            t=t,
-            n_samples=self.n_samples_ + 1,
-            goal=self._goal.copy(),
-            goal_index=self._index,
-            goal_weights=weights,
-            # new arrays of this update that nothing here keeps using: the belief's own
-            goal_probs=self._evidence.probs,
-            jump=jump,
-            synchronous=bool(sync),
-            settled=float(s),
-            settled_axes=s_axes,
-            velocity=self._velocity,
-            dynamic_goal=self._g.copy(),
-            horizon=h,
-            km_moments=moments,
-            **eager,
+            {
+                "t": t,
+                "n_samples": self.n_samples_ + 1,
+                "goal": self._goal.copy(),
+                "goal_index": self._index,
+                "goal_weights": weights,
+                # new arrays of this update that nothing here keeps using: the belief's own
+                "goal_probs": self._evidence.probs,
+                "jump": jump,
+                "synchronous": bool(sync),
+                "settled": float(s),
+                "settled_axes": s_axes,
+                "velocity": self._velocity,
+                "dynamic_goal": self._g.copy(),
+                "horizon": h,
+                "km_moments": moments,
+                **eager,
+            },
         )
 
     def run(self, traj: Any) -> list[Belief]:

@@ -169,9 +169,10 @@ class StreamingJumpTest:
                 jump[a] = 2 * w.tail_count(u) - 1 <= jump_budget(expected, self.budget_z)
         sync = False
         if dim >= 2:
-            # (the cheaper test of the two first: the same verdict)
+            # (the cheaper test of the two first, the same verdict; z has no NaN, so its smallest
+            # |z| decides as all(|z| >= sync_z) would)
             sync = all(jump) or (
-                all(abs(v) >= self.sync_z for v in z) and sum_like_numpy([v * v for v in z]) > self._chi
+                min(map(abs, z)) >= self.sync_z and sum_like_numpy([v * v for v in z]) > self._chi
             )
             if sync:
                 jump = [True] * dim

@@ -89,5 +89,4 @@ def noise_terms(
         else:
             jv.append(0.0)
         lam.append(nj / span)
-    out = np.array([s2, jv, lam])
-    return out[0], out[1], out[2]
+    return np.array(s2), np.array(jv), np.array(lam)

@@ -152,11 +152,12 @@ class StreamingSindy:
         w = self.coef
         fit = c_einsum("ap,kap->ka", w, self._res_rhs).tolist()
         quad = c_einsum("ap,kapq,aq->ka", w, self._res_gram, w).tolist()
-        out = []
-        for k, yk in enumerate(self._res_yy.tolist()):  # (enumerate: zip's strict keyword costs more)
-            fk, qk = fit[k], quad[k]
-            out.append([v if (v := y - 2.0 * fk[a] + qk[a]) > 0.0 else 0.0 for a, y in enumerate(yk)])
-        return out[0], out[1]
+        (calm, jumps), (fc, fj), (qc, qj) = self._res_yy.tolist(), fit, quad
+        # (enumerate: zip's strict keyword costs more than the arithmetic)
+        return (
+            [v if (v := y - 2.0 * fc[a] + qc[a]) > 0.0 else 0.0 for a, y in enumerate(calm)],
+            [v if (v := y - 2.0 * fj[a] + qj[a]) > 0.0 else 0.0 for a, y in enumerate(jumps)],
+        )
 
     def deferred_fields(
         self, theta: np.ndarray, x: np.ndarray, noise: tuple[np.ndarray, ...], horizon: float

@@ -16,8 +16,8 @@ Equation numbers are those of the paper this package implements: Bowman and Zhan
 
 from __future__ import annotations
 
-import bisect
 import math
+from bisect import bisect_left, bisect_right, insort
 from collections import deque
 from collections.abc import Sequence
 from functools import reduce
@@ -107,9 +107,9 @@ class SortedWindow:
 
     def push(self, v: float) -> None:
         self.order.append(v)
-        bisect.insort(self.srt, v)
+        insort(self.srt, v)
         if len(self.order) > self.size:
-            self.srt.pop(bisect.bisect_left(self.srt, self.order.popleft()))
+            self.srt.pop(bisect_left(self.srt, self.order.popleft()))
         self._robust = None
 
     def median(self) -> float:
@@ -129,15 +129,15 @@ class SortedWindow:
             n = len(srt)
             lo, hi = (n - 1) // 2, n // 2
             med = 0.5 * (srt[lo] + srt[hi])
-            split = bisect.bisect_left(srt, med)
+            split = bisect_left(srt, med)
             total, self._hint = _middle_deviations(srt, split, med, lo, hi > lo, self._hint)
             self._robust = robust = (med, _MAD * 0.5 * total)
         return robust
 
     def tail_count(self, v: float) -> int:
         """Window values at least as extreme as ``v`` on its side (``v`` itself included)."""
-        left = bisect.bisect_right(self.srt, v)
-        right = len(self.srt) - bisect.bisect_left(self.srt, v)
+        left = bisect_right(self.srt, v)
+        right = len(self.srt) - bisect_left(self.srt, v)
         return min(left, right)
 
 

@@ -202,7 +202,7 @@ class SindyOperator(OperatorModel):
         flat = np.concatenate((  # (the (D,) terms as given: concatenate takes them as they are)
             np.asarray(drift, float).ravel(), np.maximum(diffusion, cls.var_floor), jump_rate, jump_var
         ))  # fmt: skip
-        flat.flags.writeable = False
+        flat.setflags(write=False)
         obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
         obj.axes_ = tuple(axes)
         obj.n_features_in_ = len(axes)
