@@ -34,16 +34,25 @@ def _intersect(lo: Any, hi: Any, lo2: Any, hi2: Any) -> tuple[Any, Any]:
     return new_lo, new_hi
 
 
+def _per_config(build: Any) -> Any:
+    """``build(config)`` kept per configuration (the functions are immutable; each
+    :class:`CompiledClip` evaluates them in its own buffers); a config that cannot be hashed
+    gets a function built for it alone."""
+    cached = functools.lru_cache(maxsize=32)(build)
+
+    @functools.wraps(build)
+    def get(config: MPCConfig) -> Any:
+        try:
+            return cached(config)
+        except TypeError:
+            return build(config)
+
+    return get
+
+
+@_per_config
 def _clip_function(config: MPCConfig) -> Any:
-    """The compiled clip for ``config``: built once per configuration (the function is
-    immutable; each :class:`CompiledClip` evaluates it in its own buffer)."""
-    try:
-        return _cached_clip_function(config)
-    except TypeError:  # a config that cannot be hashed: built for it alone
-        return _build_clip_function(config)
-
-
-def _build_clip_function(config: MPCConfig) -> Any:
+    """The compiled clip for ``config``."""
     d, a = config.n_axes, config.max_accel
     lo_box, hi_box = config.workspace
     u, p, v, w = (ca.SX.sym(n, d) for n in ("u", "p", "v", "u_prev"))
@@ -56,10 +65,7 @@ def _build_clip_function(config: MPCConfig) -> Any:
     return ca.Function("clip_command", [u, p, v, w], [ca.vertcat(*out)])
 
 
-_cached_clip_function = functools.lru_cache(maxsize=32)(_build_clip_function)
-
-
-@functools.lru_cache(maxsize=32)
+@_per_config
 def _hold_function(config: MPCConfig) -> Any:
     """``clip_and_hold(u, p, v, u_prev, t, half_t2) -> (u_clipped, plan)``: the clip, then the
     positions (N+1, D) under the clipped command held, row k ``(p + t_k v) + half_t2_k u``. The
