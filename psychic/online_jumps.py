@@ -25,15 +25,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from functools import reduce
-from operator import add
 from typing import NamedTuple
 
 import numpy as np
 from scipy.special import chdtri
 
 from .jumps import jump_budget
-from .settle import SortedWindow, sum_like_numpy
+from .settle import SortedWindow, sum_like_numpy, sum_sequential
 
 __all__ = ["JumpStep", "StreamingJumpTest"]
 
@@ -114,7 +112,7 @@ class StreamingJumpTest:
         if n >= 3 and self.n_axes == 1:  # numpy sums one column pairwise from 8 rows
             local = np.mean([[v] for v in recent[0]], axis=0).tolist()
         elif n >= 3:  # the mean of the rows, summed in order as numpy's mean over axis 0
-            local = [reduce(add, column) / n for column in recent]  # sum_sequential, without its call
+            local = [sum_sequential(column) / n for column in recent]
         else:
             local = [0.0] * self.n_axes
         # enumerate rather than zip: zip's strict keyword costs more than the arithmetic at D = 3

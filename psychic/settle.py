@@ -309,5 +309,5 @@ def sum_like_numpy(values: Sequence[float]) -> float:
     """``np.sum`` of the 1-D array of ``values``: left to right below eight values (cheaply in
     Python floats), numpy itself from eight on, where its pairwise summation starts."""
     if len(values) < 8:
-        return reduce(add, values)  # sum_sequential
+        return sum_sequential(values)
     return float(np.sum(np.asarray(values, dtype=float)))
