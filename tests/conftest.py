@@ -29,6 +29,26 @@ def _native_cache(request, tmp_path_factory):
     patch.undo()
 
 
+@pytest.fixture
+def lifted_deadline(monkeypatch):
+    """``MPCConfig``'s default ``deadline_s`` at 1 s instead of 10 ms, for tests that compare two
+    runs of the MPC bit for bit through code that builds its own default config (the experiment,
+    the benchmarks' runners): on a loaded machine a solve may be cut short by the 10 ms wall-clock
+    deadline in one run and not the other, and take the shifted fallback there. A config that
+    sets ``deadline_s`` keeps it."""
+    import inspect
+
+    from psychic.control import MPCConfig
+
+    init = MPCConfig.__init__
+    names = list(inspect.signature(init).parameters)[1:]
+    defaults = list(init.__defaults__)
+    defaults[names.index("deadline_s") - (len(names) - len(defaults))] = 1.0
+    monkeypatch.setattr(init, "__defaults__", tuple(defaults))
+    assert MPCConfig().deadline_s == 1.0
+    return 1.0
+
+
 @pytest.fixture(scope="session")
 def sim():
     """``sim(scenario, seed, **params)``: a cached simulate_operator call."""

@@ -43,7 +43,7 @@ def _same(a: float, b: float) -> bool:
 
 
 @pytest.mark.parametrize("controller", ["mpc", "hindsight"])
-def test_scene_rows_are_the_experiments_rows(controller):
+def test_scene_rows_are_the_experiments_rows(controller, lifted_deadline):
     ours = sw.scene_rows(controller, 3000, 2, scenarios=SCENARIOS)
     theirs = run_experiment([controller], SCENARIOS, n_episodes=2, seed=3000)._data()
     assert len(ours) == len(theirs) == 4
@@ -54,7 +54,7 @@ def test_scene_rows_are_the_experiments_rows(controller):
         assert r["success"] == bool(row["success"])
 
 
-def test_robot_rows_are_the_examples_runs():
+def test_robot_rows_are_the_examples_runs(lifted_deadline):
     rows = sw.robot_rows("mpc", 7, 2, 6.0)
     for r in rows:
         ref = sw.EXAMPLE.run("mpc", 7, r["run"], 6.0)
@@ -62,7 +62,7 @@ def test_robot_rows_are_the_examples_runs():
             assert _same(r[key], ref[key])
 
 
-def test_a_changed_setting_reaches_the_mpc():
+def test_a_changed_setting_reaches_the_mpc(lifted_deadline):
     io = _load("intent_oracle")
     changes = {"assist_radius": math.inf}
     ours = sw.robot_rows("mpc", 7, 2, 6.0, changes) + sw.scene_rows("mpc", 3000, 1, changes, ["single-goal"])

@@ -81,7 +81,7 @@ def test_the_native_prepare_gives_the_vms_bits(model):
 def test_a_native_mpc_steps_as_the_vm_mpc_along_a_closed_loop(change_of_mind_stream):
     sim, beliefs, model = change_of_mind_stream(12.0)
     traj = sim.trajectory
-    cfg = MPCConfig()
+    cfg = MPCConfig(deadline_s=1.0)  # bit for bit: no solve may be cut short on a loaded machine
     a, b = SharedControlMPC(model, cfg), SharedControlMPC(model, cfg.replace(native_code=False))
     assert a.native and not b.native
     x = np.concatenate([traj.x[0], np.zeros(D)])

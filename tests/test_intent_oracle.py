@@ -92,7 +92,7 @@ def test_telling_the_intent_leaves_the_operators_course_unchanged():
         np.testing.assert_array_equal(getattr(told, field), getattr(plain, field), err_msg=field)
 
 
-def test_the_online_runs_are_the_experiments_episodes():
+def test_the_online_runs_are_the_experiments_episodes(lifted_deadline):
     exp = run_experiment(["hindsight", "mpc"], ["single-goal"], n_episodes=2, seed=0)
     for row in exp.episodes.itertuples():
         m = io.scene_episode(row.scenario, row.controller, int(row.seed)).metrics
