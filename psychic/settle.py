@@ -100,7 +100,7 @@ class SortedWindow:
         self.order: deque[float] = deque()
         self.srt: list[float] = []
         self._robust: tuple[float, float] | None = None
-        self._hint = 0  # the last MAD's split between the deviation runs: where the next one starts
+        self._hint = 0  # where the last MAD's run of nearest values started: where the next search starts
 
     def __len__(self) -> int:
         return len(self.srt)
@@ -121,16 +121,37 @@ class SortedWindow:
         """Median and normal-consistent MAD (``1.4826 median|v - median|``) of the window."""
         robust = self._robust
         if robust is None:  # computed once per window
-            # The deviations |v - median| of the sorted values are two sorted runs, falling to
-            # the left of the median and rising to its right: the two middle order statistics of
-            # their union are found by bisection (O(log n)), the same values np.partition would
-            # select.
+            # The k + 1 values nearest the median (k = (n - 1) // 2) are a run srt[i : i + k + 1]
+            # of the sorted values, one that a step to either side would not bring nearer: its
+            # farther end is the deviations' k-th smallest, the nearer of its two neighbours the
+            # next (the values np.partition would select). From one window to the next the run
+            # moves by a step or two, so the search walks from the last one's start. A deviation
+            # is med - v left of the median and v - med right of it (exactly abs(v - med): IEEE
+            # subtraction is antisymmetric); where the run stops, each end and neighbour is on
+            # the side its formula takes, or on the median itself (0 either way).
             srt = self.srt
             n = len(srt)
-            lo, hi = (n - 1) // 2, n // 2
-            med = 0.5 * (srt[lo] + srt[hi])
-            split = bisect_left(srt, med)
-            total, self._hint = _middle_deviations(srt, split, med, lo, hi > lo, self._hint)
+            k = (n - 1) // 2
+            med = 0.5 * (srt[k] + srt[n // 2])
+            top = n - 1 - k  # the last start of a run of k + 1
+            i = self._hint
+            i = 0 if i < 0 else (top if i > top else i)
+            if i < top and srt[i + k + 1] - med < med - srt[i]:  # the next value right is nearer
+                i += 1
+                while i < top and srt[i + k + 1] - med < med - srt[i]:
+                    i += 1
+            else:
+                while i > 0 and med - srt[i - 1] < srt[i + k] - med:  # the next value left is nearer
+                    i -= 1
+            self._hint = i
+            left, right = med - srt[i], srt[i + k] - med
+            kth = left if left > right else right
+            if n & 1:  # odd: the middle deviation twice
+                total = kth + kth
+            else:
+                nxt_left = med - srt[i - 1] if i > 0 else math.inf
+                nxt_right = srt[i + k + 1] - med if i < top else math.inf
+                total = kth + (nxt_left if nxt_left < nxt_right else nxt_right)
             self._robust = robust = (med, _MAD * 0.5 * total)
         return robust
 
@@ -139,61 +160,6 @@ class SortedWindow:
         left = bisect_right(self.srt, v)
         right = len(self.srt) - bisect_left(self.srt, v)
         return min(left, right)
-
-
-def _middle_deviations(
-    srt: list[float], split: int, med: float, k: int, both: bool, hint: int = 0
-) -> tuple[float, int]:
-    """The ``k``-th smallest (0-based) of ``|v - med|`` over the sorted ``srt`` plus the
-    ``k + 1``-th when ``both``, else plus itself (the sum of the two middle values), where
-    ``srt[:split] < med <= srt[split:]``: left deviations ``med - v`` rise leftwards from
-    ``split - 1``, right ones ``v - med`` rightwards from ``split`` (each exactly the value
-    ``abs(v - med)`` has: IEEE subtraction is antisymmetric). Also returns how many of the
-    ``k + 1`` smallest are left deviations; ``hint``, a guess of it (the last window's), narrows
-    the search (the same answer from any guess)."""
-    m, n = split, len(srt) - split
-    # Take i values from the left run and k + 1 - i from the right: the smallest i whose next
-    # right value does not exceed the left run's i-th. The test is true below the answer and
-    # false from it on. From one window to the next the answer mostly stays or moves by one, so
-    # the tests step out from the guess (by 1, 2, 4, ...) until they bracket it, then bisect.
-    a = k + 1 - n if k + 1 > n else 0  # max(0, k + 1 - n) and min(k + 1, m), without the calls
-    b = k + 1 if k + 1 < m else m
-    i = a if hint < a else (b if hint > b else hint)
-    j = k + 2 - i  # the test at i - 1
-    if i > a and not (j > 0 and srt[split + j - 1] - med > med - srt[split - i]):
-        b = i - 1  # the answer is below the guess: step down
-        i, step = b - 1, 1
-        while i >= a:
-            j = k + 1 - i
-            if j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - i]:
-                a = i + 1
-                break
-            b, i, step = i, i - step, step + step
-    else:  # the answer is at the guess or above: step up
-        a, step = i, 1
-        while i < b:
-            j = k + 1 - i
-            if not (j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - i]):
-                b = i
-                break
-            a, i, step = i + 1, i + step, step + step
-    while a < b:
-        i = (a + b) // 2
-        j = k + 1 - i
-        if j > 0 and srt[split + j - 1] - med > med - srt[split - 1 - i]:
-            a = i + 1
-        else:
-            b = i
-    j = k + 1 - a
-    left = med - srt[split - a] if a > 0 else -math.inf
-    right = srt[split + j - 1] - med if j > 0 else -math.inf
-    kth = left if left > right else right
-    if not both:
-        return kth + kth, a
-    # the next value of the merged runs: the smaller of the next one on either side
-    nxt_left = med - srt[split - 1 - a] if a < m else math.inf
-    nxt_right = srt[split + j] - med if j < n else math.inf
-    return kth + (nxt_left if nxt_left < nxt_right else nxt_right), a
 
 
 class Settled(NamedTuple):
