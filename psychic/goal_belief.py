@@ -151,23 +151,28 @@ def log_evidence_floats(
         h, lo = vp / s, (vp - cv) / s
         cc.append(cv)
         hi.append(h)
-        upper.append(-lo if lo > 0 else h)
-        lower.append(-h if lo > 0 else lo)
+        if lo > 0:
+            upper.append(-lo)
+            lower.append(-h)
+        else:
+            upper.append(h)
+            lower.append(lo)
     m = 2 * k
     # (the ufuncs take the lists as np.array would make them, without the extra call)
     ln = log_ndtr(upper + lower).tolist()
     gap = [d if d < -1e-300 else -1e-300 for d in map(sub, ln[m:], ln[:m])]  # b - a
     logs = np.log([-q for q in np.expm1(gap).tolist()] + cc).tolist()
     log_s, s2 = math.log(s), s**2
-    vals = [
-        -0.5 * (h * h) - _HALF_LOG_2PI - log_s if c[i] <= floor else ln[i] + logs[i] - logs[m + i]
-        for i, h in enumerate(hi)
-    ]
     out = []
-    for i, vp in enumerate(v_par):
+    for i, vp in enumerate(v_par):  # each goal's near and fast range (i, j), and their logaddexp
+        j = i + k
+        h = hi[i]
+        near_v = -0.5 * (h * h) - _HALF_LOG_2PI - log_s if c[i] <= floor else ln[i] + logs[i] - logs[m + i]
+        h = hi[j]
+        fast_v = -0.5 * (h * h) - _HALF_LOG_2PI - log_s if c[j] <= floor else ln[j] + logs[j] - logs[m + j]
         p2 = vv - vp * vp  # np.maximum(vv - v_par**2, 0.0) (the difference is never -0.0 here)
         rest = 0.5 * (p2 if p2 > 0.0 else 0.0) / s2
-        out.append(logaddexp(_LOG_NEAR + (vals[i] - rest), _LOG_FAST + (vals[i + k] - rest)))
+        out.append(logaddexp(_LOG_NEAR + (near_v - rest), _LOG_FAST + (fast_v - rest)))
     return out
 
 
@@ -274,12 +279,13 @@ class GoalBelief:
         medians = [0.5 * (w.srt[lo] + w.srt[hi]) for w in self._noise]
         return sum_like_numpy(medians) / len(self._noise) / _CHI2_1_MEDIAN
 
-    def update(self, x: np.ndarray, d: np.ndarray, dt: float, jump: bool) -> GoalEvidence:
-        """The hand at ``x`` (D,) (m) after the step ``d`` (D,) of ``dt`` seconds; ``jump``: the
-        jump detector flagged the step on some axis."""
+    def update(self, x: np.ndarray, d: np.ndarray | list[float], dt: float, jump: bool) -> GoalEvidence:
+        """The hand at ``x`` (D,) (m) after the step ``d`` (D,) of ``dt`` seconds (an array, or a
+        list of floats from a caller that has one); ``jump``: the jump detector flagged the step
+        on some axis."""
         self._t += dt
         if not jump:
-            ds = d.tolist()
+            ds = d if type(d) is list else d.tolist()
             if self._prev is not None:  # var(d_i - d_{i-1}) = sigma^2 (dt_i + dt_{i-1})
                 last, last_dt = self._prev
                 span = dt + last_dt
@@ -304,13 +310,14 @@ class GoalBelief:
             return self._reading(velocity, vv)
         h = -math.expm1(-self.hazard * dt)  # a switch within the step
         stay, switch = -self.hazard * dt, math.log(h / k)  # log(1 - h) = -hazard dt
-        logp = [logaddexp(stay + lp, switch) for lp in self._logp]
         if time > 0 and len(self._noise[0].srt) >= _MIN_EVIDENCE:
             s = math.sqrt(self.noise_variance() / time + self.speed_floor**2)
             weight = dt / self.evidence_s
             weight = 1.0 if 1.0 < weight else weight  # min(weight, 1.0), as Python's min
             ev = log_evidence_floats(x, velocity, vv, s, self.goals, self.theta)
-            logp = [lp + weight * ev[i] for i, lp in enumerate(logp)]
+            logp = [logaddexp(stay + lp, switch) + weight * ev[i] for i, lp in enumerate(self._logp)]
+        else:
+            logp = [logaddexp(stay + lp, switch) for lp in self._logp]
         top = max(logp)  # normalise (scipy's logsumexp costs more than the rest here)
         total = sum_like_numpy(np.exp([lp - top for lp in logp]).tolist())
         norm = top + math.log(total)

@@ -277,10 +277,10 @@ class OnlineInference:
         dt = t - self._t
         if not dt > 0:
             raise ValidationError(f"t: expected times to increase, got {t} after {self._t}")
-        x_prev = self._x
-        d = x - x_prev
-        theta = self._theta  # (D, p) library rows at (x_prev, g_prev), from the last belief
-        e, flags, sync = self._jumps.update_floats(d.tolist(), dt)
+        d = x - self._x
+        theta = self._theta  # (D, p) library rows at the last sample's (x, g), from its belief
+        ds = d.tolist()
+        e, flags, sync = self._jumps.update_floats(ds, dt)
         jump, jumped = np.array(flags), True in flags
         self._km.update(t, d, dt)
         if self.model == "nll":  # with SINDy the noise terms come from the fit's residual sums
@@ -289,7 +289,7 @@ class OnlineInference:
             self._jump_e2 += np.where(jump, e2, 0.0)
         s, s_axes, v_dir, self._velocity = self._settle.update(t, x)
         leap = float(np.linalg.norm(np.sqrt(self._jump_var)[jump])) if jumped else 0.0
-        self._evidence = ev = self._core.update(x, d, dt, jumped)
+        self._evidence = ev = self._core.update(x, ds, dt, jumped)
         self._g = goal_step(
             self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box,
             self._weights_g,
