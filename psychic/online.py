@@ -323,8 +323,8 @@ class OnlineInference:
             raise ValidationError(f"x: expected shape {last.shape} like the first sample, got {x.shape}")
         return x
 
-    def _noise_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """sigma², sigma_b² and lambda (D,) of the stream so far (:func:`psychic.online_km.noise_terms`):
+    def _noise_terms(self) -> tuple[list[float], list[float], list[float]]:
+        """sigma², sigma_b² and lambda, D floats each, so far (:func:`psychic.online_km.noise_terms`):
         the residuals are the current SINDy fit's (from the dt²-weighted sums), or with NLL the
         local drift's."""
         if self.model == "sindy":
@@ -360,8 +360,8 @@ class OnlineInference:
             nll = self._nll.model
             eager = {"model": nll, "prediction": nll.predict(x[None], self._goal[None], h)[0]}
         else:  # before the first NLL fit: no drift, the stream's own noise terms
-            law = {"theta": 0.0, "diffusion": np.maximum(s2, OperatorModel.var_floor), "jump_rate": lam}
-            linear = LinearOperator({**law, "jump_var": jv}, goals=self.goals)
+            law = {"diffusion": np.maximum(s2, OperatorModel.var_floor), "jump_rate": np.array(lam)}
+            linear = LinearOperator({"theta": 0.0, **law, "jump_var": np.array(jv)}, goals=self.goals)
             eager = {"model": linear, "prediction": x.copy()}
         moments = self._km.moments()
         if moments is not None:

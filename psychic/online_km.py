@@ -64,8 +64,8 @@ def km_summary(moments: np.ndarray | None, n_axes: int) -> KMSummary:
 def noise_terms(
     calm: list[float], jumps: list[float], n_jumps: list[float], calm_time: list[float], elapsed: float,
     n_steps: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """sigma² (m²/s), sigma_b² (m²) and lambda (1/s), each (D,), of a stream of ``n_steps`` steps
+) -> tuple[list[float], list[float], list[float]]:  # fmt: skip
+    """sigma² (m²/s), sigma_b² (m²) and lambda (1/s), D floats each, of a stream of ``n_steps`` steps
     over ``elapsed`` seconds: ``calm`` and ``jumps`` (D,) the residual power sum(e²) (m²) of its
     calm and of its jump steps, ``n_jumps`` the jumps and ``calm_time`` the seconds without a jump
     per axis.
@@ -89,4 +89,4 @@ def noise_terms(
         else:
             jv.append(0.0)
         lam.append(nj / span)
-    return np.array(s2), np.array(jv), np.array(lam)
+    return s2, jv, lam

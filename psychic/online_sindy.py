@@ -54,6 +54,7 @@ class StreamingSindy:
         self._calm_w4 = self._calm_w.reshape(2, 1, 1, 1)  # a view, so one write sets both
         self._n = 0
         self.coef = np.zeros((d, p))
+        self._axes = default_axes(d)  # the snapshots' axis names
         # Small libraries with the default selection rule: the scalar SSR per axis straight from
         # the sums as Python floats (what ssr_normal_many runs for them, without its array work).
         opts = {"alpha": 1e-6, "normalize_columns": True, "criteria": "coefficient_value", "max_iter": 20}
@@ -160,20 +161,17 @@ class StreamingSindy:
         )
 
     def deferred_fields(
-        self, theta: np.ndarray, x: np.ndarray, noise: tuple[np.ndarray, ...], horizon: float
+        self, theta: np.ndarray, x: np.ndarray, noise: tuple[Any, ...], horizon: float
     ) -> dict[str, Callable[[], Any]]:
         """A belief's deferred ``model`` (the snapshot of the current coefficients with the
-        stream's noise terms ``(sigma², lambda, sigma_b²)``, each (D,)) and ``prediction`` (the
+        stream's noise terms ``(sigma², lambda, sigma_b²)``, each (D,) or D floats) and ``prediction`` (the
         MAP position ``horizon`` seconds ahead of ``x`` with library rows ``theta`` (D, p)), from
         this step's values whatever the stream does later."""
         coef, x_now = self.coef, x.copy()  # (refits bind coef anew, never write it)
-        powers, degree, (s2, lam, jv) = self.powers, self.degree, noise
-        dim = x.shape[0]
+        powers, degree, axes, (s2, lam, jv) = self.powers, self.degree, self._axes, noise
 
         def model() -> SindyOperator:
-            snapshot = SindyOperator.from_coefficients(
-                powers, coef, s2, lam, jv, axes=default_axes(dim), degree=degree
-            )
+            snapshot = SindyOperator.from_coefficients(powers, coef, s2, lam, jv, axes=axes, degree=degree)
             # Degree 1: the drift c0 + c1 x + c2 g is linear in x, so one exponential-integrator
             # step is exact and the propagated transition takes one instead of 40 (the same
             # moments to rounding).

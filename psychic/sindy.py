@@ -192,16 +192,17 @@ class SindyOperator(OperatorModel):
         """A fitted model from given coefficients (the online stream's snapshot; trusted input).
 
         ``powers`` (p, 2) exponents of ``(x, g)``, ``drift`` (D, p) coefficients (m/s),
-        ``diffusion``, ``jump_rate``, ``jump_var`` (D,) constants (m²/s, 1/s, m²).
+        ``diffusion``, ``jump_rate``, ``jump_var`` (D,) constants (m²/s, 1/s, m²): arrays, or
+        lists of floats (the online stream's).
         """
         obj = cls(degree=degree)
         names = [(ax, f"g_{ax}") for ax in axes]
         # Every coefficient in one read-only vector in the order of parameter_vector(): the
         # snapshot is frozen, so its vector and structure are formed once, and its term lists
         # (views of the vector) only when something reads them (a controller needs neither).
-        flat = np.concatenate((  # (the (D,) terms as given: concatenate takes them as they are)
-            np.asarray(drift, float).ravel(), np.maximum(diffusion, cls.var_floor), jump_rate, jump_var
-        ))  # fmt: skip
+        floor = cls.var_floor  # np.maximum(diffusion, floor)'s values: v unless the floor is larger, NaN kept
+        terms = [floor if floor > v else v for v in diffusion] + list(jump_rate) + list(jump_var)
+        flat = np.array(np.asarray(drift, float).ravel().tolist() + terms, dtype=float)
         flat.setflags(write=False)
         obj.k2_terms_ = obj.k4_terms_ = obj.k6_terms_ = None
         obj.axes_ = tuple(axes)
