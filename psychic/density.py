@@ -30,7 +30,7 @@ import math
 import numpy as np
 from scipy.special import gammaln, ndtri, pdtr, pdtrc
 
-from .exceptions import SolverError
+from .exceptions import SolverError, ValidationError
 
 __all__ = [
     "MAX_EXTRA_TERMS",
@@ -132,8 +132,12 @@ def _log_factorial(k: int) -> float:
     return gammaln(k + 1.0)
 
 
-def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float) -> np.ndarray:
-    """The Poisson series over its window, extended point by point into the far tails (1-D arrays)."""
+def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float, groups=None) -> np.ndarray:
+    """The Poisson series over its window, extended point by point into the far tails (1-D arrays).
+
+    ``groups`` (labels 0..G-1, one per point) gives each label's points the window of their own,
+    the values of one call per label in one pass; None is one window for all.
+    """
     positive = n_jumps > 0
     # log n_jumps, -inf where there are no jumps: k log_nj - n_jumps - log k! is then _log_poisson's
     # value for every k >= 1 without its np.where (-inf - 0 - log k! = -inf; where n_jumps is NaN
@@ -142,8 +146,8 @@ def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float) -> np.ndarr
     log_tail = float(np.log(tail)) - 2.0
     columns = (x, mean, var, n_jumps, log_nj, jump_mean, jump_var)
 
-    def term(k: int, sel: np.ndarray | None = None) -> np.ndarray:
-        xs, ms, vs, nj, lnj, jm, jv = columns if sel is None else (a[sel] for a in columns)
+    def term(k: int, cols: tuple[np.ndarray, ...]) -> np.ndarray:
+        xs, ms, vs, nj, lnj, jm, jv = cols
         v = vs + k * jv
         m = ms + k * jm
         log_p = -nj if k == 0 else k * lnj - nj - _log_factorial(k)
@@ -152,36 +156,93 @@ def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float) -> np.ndarr
         # fmax turns its NaN into -inf and leaves every other value as it is.
         return np.fmax(out, -np.inf)
 
-    k_lo, k_hi = _window(n_jumps, tail)
-    # One errstate for both loops (not one per term, which cost as much as two of the term's
-    # operations): overflow and invalid values arise only inside term and in the tail tests.
+    if x.size == 0:
+        return np.full(x.shape, -np.inf)
+    if groups is None:
+        windows = np.array([_window(n_jumps, tail)])
+    else:
+        windows = np.array([_window(n_jumps[groups == g], tail) for g in range(int(groups.max()) + 1)])
+    lo_max, hi_max = (int(w) for w in windows.max(axis=0))
+    hi_min = int(windows[:, 1].min())
+    one = bool((windows == windows[0]).all())  # one window: no per-point bounds to carry
+    lo, hi = (None, None) if one else (windows[groups, 0], windows[groups, 1])
+    starts = {int(w) for w in windows[:, 0] if w > 0}  # where the lower tails' edge terms are
+    acc = np.full(x.shape, -np.inf)
+    # Each point adds the terms of its window (k_lo..k_hi), then runs on past k_hi while a term
+    # still adds more than the tail relative to its sum (far from the mean, more jumps explain a
+    # point better, so a cut by prior mass alone would be wrong in the tails), then likewise below
+    # k_lo. Each point stops on its own, so a value depends neither on the batch nor on the groups:
+    # the live points' columns are compacted as points stop. One errstate for both loops (not one
+    # per term, which cost as much as two of the term's operations): overflow and invalid values
+    # arise only inside term and in the tail tests.
     with np.errstate(over="ignore", invalid="ignore"):
-        acc = np.full(x.shape, -np.inf)
-        for k in range(k_lo, k_hi + 1):
-            last = term(k)
-            acc = np.logaddexp(acc, last)
-        if not positive.any():
+        live, a, cols = np.arange(x.size), acc, columns
+        lo_c, hi_c, pos_c = lo, hi, positive
+        first = np.full(x.shape, -np.inf) if starts else None  # term at k_lo: the lower tail's edge
+        k = int(windows[:, 0].min())
+        while live.size:
+            if k - hi_min > MAX_EXTRA_TERMS:
+                far = live.size if one else int(np.count_nonzero(k - hi_c > MAX_EXTRA_TERMS))
+                raise SolverError(
+                    f"x: {far} point(s) lie so far in the jump tail that the Poisson series does not "
+                    f"converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
+                )
+            t = term(k, cols)
+            if k < lo_max and not one:  # points whose window starts later add nothing yet
+                a = np.where(k < lo_c, a, np.logaddexp(a, t))
+            else:
+                a = np.logaddexp(a, t)
+            if k in starts:
+                at = np.ones(live.size, dtype=bool) if one else lo_c == k
+                first[live[at]] = t[at]
+            if k >= hi_min:  # some points are at or past the end of their window
+                keep = t - a > log_tail
+                if k <= hi_max:  # a window ends here or later: its points without jumps stop there
+                    keep &= pos_c
+                    if k < hi_max:
+                        keep |= k < hi_c
+                if not keep.all():
+                    drop = ~keep
+                    acc[live[drop]] = a[drop]
+                    live, a, cols = live[keep], a[keep], tuple(c[keep] for c in cols)
+                    if k <= hi_max:
+                        pos_c = pos_c[keep]
+                    if not one:
+                        lo_c, hi_c = lo_c[keep], hi_c[keep]
+                        hi_min = int(hi_c.min(initial=k))
+            k += 1
+        if first is None:
             return acc
-        # Beyond the prior's window, keep adding terms where they are still significant: far from
-        # the mean, more (or fewer) jumps explain a point better, so a cut by prior mass alone would
-        # be wrong in the tails. Each point stops on its own, so a value does not depend on the batch.
-        first = term(k_lo) if k_lo > 0 else None
-        for step, edge, k in ((1, last, k_hi + 1), (-1, first, k_lo - 1)):
-            if edge is None:
-                continue
-            idx = np.flatnonzero(positive & (edge - acc > log_tail))
-            extra = 0
-            while idx.size and k >= 0:
-                if extra >= MAX_EXTRA_TERMS:
-                    raise SolverError(
-                        f"x: {idx.size} point(s) lie so far in the jump tail that the Poisson series "
-                        f"does not converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
-                    )
-                t = term(k, idx)
-                acc[idx] = np.logaddexp(acc[idx], t)
-                idx = idx[t - acc[idx] > log_tail]
-                k += step
-                extra += 1
+        live = np.flatnonzero(positive & (first - acc > log_tail))
+        if not live.size:
+            return acc
+        a, cols = acc[live], tuple(c[live] for c in columns)
+        lo_c = windows[0, 0] if one else lo[live]
+        lo_top = int(np.max(lo_c))
+        lo_min = int(np.min(lo_c))
+        k = lo_top - 1
+        while live.size and k >= 0:
+            if lo_top - 1 - k >= MAX_EXTRA_TERMS:
+                far = live.size if one else int(np.count_nonzero(lo_c - 1 - k >= MAX_EXTRA_TERMS))
+                raise SolverError(
+                    f"x: {far} point(s) lie so far in the jump tail that the Poisson series does not "
+                    f"converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
+                )
+            t = term(k, cols)
+            waiting = not one and k >= lo_min  # points whose lower tail starts further down
+            a = np.where(k >= lo_c, a, np.logaddexp(a, t)) if waiting else np.logaddexp(a, t)
+            keep = t - a > log_tail
+            if waiting:
+                keep |= k >= lo_c
+            if not keep.all():
+                drop = ~keep
+                acc[live[drop]] = a[drop]
+                live, a, cols = live[keep], a[keep], tuple(c[keep] for c in cols)
+                if not one:
+                    lo_c = lo_c[keep]
+                    lo_top = int(lo_c.max(initial=0))
+            k -= 1
+        acc[live] = a
     return acc
 
 
@@ -194,26 +255,46 @@ def log_mixture(
     jump_var: np.ndarray,
     *,
     tail: float = 1e-12,
+    groups: np.ndarray | None = None,
 ) -> np.ndarray:
     """``log sum_k Pois(k; n_jumps) N(x; mean + k jump_mean, var + k jump_var)``, elementwise.
 
     All arguments broadcast together; ``var`` must be positive. Returns the broadcast shape.
     Elements with more than :data:`NORMAL_LIMIT` expected jumps get the normal limit.
+
+    The series' Poisson window is that of all the elements of the call, unless ``groups``
+    (integer labels broadcasting to the same shape) is given: the elements of each label then
+    get the window of their own, and the values are bit for bit those of one call per label,
+    computed in one pass (e.g. the reachability set's horizons and steps).
     """
     args = np.broadcast_arrays(
         *(np.asarray(a, dtype=float) for a in (x, mean, var, n_jumps, jump_mean, jump_var))
     )
     shape = args[0].shape
     flat = [a.ravel() for a in args]
+    labels = None
+    if groups is not None:
+        try:
+            labels = np.broadcast_to(np.asarray(groups), shape).ravel()
+        except ValueError:
+            raise ValidationError(
+                f"groups: expected labels broadcasting to the shape {shape}, got {np.shape(groups)}"
+            ) from None
     big = flat[3] > NORMAL_LIMIT
     if not big.any():
-        return _series(*flat, tail).reshape(shape)
+        return _series(*flat, tail, _compact(labels)).reshape(shape)
     out = np.empty(big.shape)
     out[big] = _normal_limit(*(a[big] for a in flat))
     small = ~big
     if small.any():
-        out[small] = _series(*(a[small] for a in flat), tail)
+        kept = None if labels is None else labels[small]
+        out[small] = _series(*(a[small] for a in flat), tail, _compact(kept))
     return out.reshape(shape)
+
+
+def _compact(labels: np.ndarray | None) -> np.ndarray | None:
+    """Labels as 0..G-1 (one window each), or None."""
+    return None if labels is None else np.unique(labels, return_inverse=True)[1].reshape(-1)
 
 
 def _mixture_derivatives(x, mean, var, n_jumps, jump_mean, jump_var, k_lo, k_hi):

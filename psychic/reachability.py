@@ -38,7 +38,7 @@ from .exceptions import ValidationError
 from .operator import FORMS, OperatorModel, Transition
 from .reach_set import ReachSet, check_level, frozen
 
-__all__ = ["Coverage", "coverage", "reachability", "reachability_naive"]
+__all__ = ["Coverage", "coverage", "reachability", "reachability_batch", "reachability_naive"]
 
 
 class Coverage(NamedTuple):
@@ -121,36 +121,57 @@ def _finish(
 
 
 def _reach_fast(
-    transitions: list[Any],
-    axes: tuple[np.ndarray, ...],
+    cases: list[tuple[list[Any], tuple[np.ndarray, ...]]],
     h: np.ndarray,
     form: str,
     log_w: np.ndarray,
     keep_per_horizon: bool,
-) -> ReachSet:
-    """The separable fast path on validated inputs, from one transition (K rows) per horizon."""
-    d = len(axes)
-    shape = tuple(a.size for a in axes)
-    xcat = np.concatenate(axes)
-    which = np.repeat(np.arange(d), [a.size for a in axes])  # axis of each entry of xcat
-    splits = np.cumsum([a.size for a in axes])[:-1]
-    per = np.empty((h.size, *shape)) if keep_per_horizon else None
-    logp = np.full(shape, -np.inf)
-    buf = np.empty(shape) if per is None else None
-    for i, tr in enumerate(transitions):
-        # All axes in one log_mixture call: its series truncation then matches the naive reference's.
-        lm = log_mixture(xcat[None, :], *(p[:, which] for p in tr))  # (K, sum N_n)
-        tables = np.split(logsumexp(lm + log_w[:, None], axis=0), splits)
-        out = per[i] if per is not None else buf
-        partial = tables[0]
-        for t in tables[1:-1]:
-            partial = partial[..., None] + t
-        if d == 1:
-            out[...] = partial
-        else:
-            np.add(partial[..., None], tables[-1], out=out)
-        np.maximum(logp, out, out=logp)
-    return _finish(logp, per, axes, h, form)
+) -> list[ReachSet]:
+    """The separable fast path on validated cases (one transition, K rows, per horizon; the axes).
+
+    All per-axis mixtures go through one log_mixture call, each (case, horizon) with its own series
+    window (over all its axes, as the naive reference has it), and one log-sum-exp over the goals.
+    """
+    xs, params, labels, sizes = [], [], [], []
+    for c, (transitions, axes) in enumerate(cases):
+        xcat, which = np.concatenate(axes), np.repeat(np.arange(len(axes)), [a.size for a in axes])
+        for i, tr in enumerate(transitions):
+            xs.append(xcat)
+            params.append([p[:, which] for p in tr])  # each (K, sum N_n)
+            labels.append(np.full(xcat.size, c * h.size + i))
+            sizes.append(xcat.size)
+    lm = log_mixture(
+        np.concatenate(xs)[None, :],
+        *(np.concatenate(ps, axis=1) for ps in zip(*params, strict=True)),
+        groups=np.concatenate(labels),
+    )  # (K, sum of the blocks' sizes)
+    lm += log_w[:, None]
+    ends = np.cumsum(sizes)[:-1]
+    if min(sizes) > 1:  # one reduction for all (over one column numpy would sum pairwise, not in order)
+        tables = np.split(logsumexp(lm, axis=0), ends)
+    else:
+        tables = [logsumexp(b, axis=0) for b in np.split(lm, ends, axis=1)]
+    out = []
+    for c, (_, axes) in enumerate(cases):
+        d = len(axes)
+        shape = tuple(a.size for a in axes)
+        splits = np.cumsum([a.size for a in axes])[:-1]
+        per = np.empty((h.size, *shape)) if keep_per_horizon else None
+        logp = np.full(shape, -np.inf)
+        buf = np.empty(shape) if per is None else None
+        for i in range(h.size):
+            axis_tables = np.split(tables[c * h.size + i], splits)
+            dest = per[i] if per is not None else buf
+            partial = axis_tables[0]
+            for t in axis_tables[1:-1]:
+                partial = partial[..., None] + t
+            if d == 1:
+                dest[...] = partial
+            else:
+                np.add(partial[..., None], axis_tables[-1], out=dest)
+            np.maximum(logp, dest, out=logp)
+        out.append(_finish(logp, per, axes, h, form))
+    return out
 
 
 def reachability(
@@ -201,11 +222,45 @@ def reachability(
     -------
     ReachSet
     """
-    x_s, goals, h, axes, form, log_w = _check_inputs(model, x_s, goals, horizons, grid, form, goal_weights)
-    n_voxels = math.prod(a.size for a in axes)
-    arrays = (h.size if keep_per_horizon else 0) + 3  # per horizon, the maximum, a buffer, a partial sum
-    check_memory(8.0 * arrays * n_voxels, _grid_label(axes, h), max_memory_bytes)
-    return _reach_fast(_transitions(model, x_s, goals, h, form), axes, h, form, log_w, keep_per_horizon)
+    return reachability_batch(
+        [model], [x_s], goals, horizons, [grid], form, goal_weights=goal_weights,
+        keep_per_horizon=keep_per_horizon, max_memory_bytes=max_memory_bytes,
+    )[0]  # fmt: skip
+
+
+def reachability_batch(
+    models: Sequence[Any],
+    starts: Sequence[Any],
+    goals: Any,
+    horizons: Any,
+    grids: Sequence[Sequence[Any]],
+    form: str = "paper",
+    *,
+    goal_weights: Any = None,
+    keep_per_horizon: bool = True,
+    max_memory_bytes: int | None = None,
+) -> list[ReachSet]:
+    """:func:`reachability` for several cases (model, start, grid) that share the goals, horizons
+    and form: bit for bit ``[reachability(m, x_s, goals, horizons, grid, form, ...) for ...]``,
+    with one density pass over all of them (each case and horizon keeps its own series window).
+
+    ``models``, ``starts`` (each (D,), m) and ``grids`` (each D 1-D arrays, m) give one case each;
+    the other parameters are :func:`reachability`'s (the memory limit applies to each grid).
+    Returns one :class:`ReachSet` per case.
+    """
+    if not len(models) == len(starts) == len(grids):
+        raise ValidationError(
+            f"models, starts, grids: one of each per case, got {len(models)}, {len(starts)}, {len(grids)}"
+        )
+    cases = []
+    for model, x_s, grid in zip(models, starts, grids, strict=True):
+        x_s, g, h, axes, form_used, log_w = _check_inputs(
+            model, x_s, goals, horizons, grid, form, goal_weights
+        )
+        arrays = (h.size if keep_per_horizon else 0) + 3  # per horizon, the maximum, a buffer, a partial sum
+        check_memory(8.0 * arrays * math.prod(a.size for a in axes), _grid_label(axes, h), max_memory_bytes)
+        cases.append((_transitions(model, x_s, g, h, form_used), axes))
+    return _reach_fast(cases, h, form_used, log_w, keep_per_horizon) if cases else []
 
 
 def _transitions(model: Any, x_s: np.ndarray, goals: np.ndarray, h: np.ndarray, form: str) -> list[Any]:
@@ -335,7 +390,7 @@ def coverage(
         sd = np.sqrt(tr.var + tr.n_jumps * (tr.jump_var + tr.jump_mean**2))
         lo, hi = (mean - span * sd).min(axis=0), (mean + span * sd).max(axis=0)
         grid = tuple(frozen(np.linspace(lo[k], hi[k], grid_points)) for k in range(d))
-        rs = _reach_fast([tr], grid, np.array([horizon]), form, np.zeros(goals.shape[1]), False)
+        rs = _reach_fast([([tr], grid)], np.array([horizon]), form, np.zeros(goals.shape[1]), False)[0]
         inside[i] = rs.contains(futures[i], level)
     hits = int(inside.sum())
     return Coverage(hits / n, hits, n, level, horizon, form, inside)

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from psychic import reachability
+from psychic.reachability import reachability_batch
 from psychic.record import SUMMARY_ENTITY, Recording, default_blueprint, summary_json
 
 from .episode import Episode
@@ -74,17 +74,20 @@ def _reach_sets(episode: Episode, n_sets: int) -> tuple[list[int], dict[float, l
         if kept
         else []
     )
+    models, starts, grids = [], [], []
     for k in chosen:
-        model = rec.models[k]
         x_s = rec.sample[k]
         if not np.all(np.isfinite(x_s)):
             continue
         lo = np.minimum(goals.min(axis=0), x_s) - 0.1
         hi = np.maximum(goals.max(axis=0), x_s) + 0.1
-        grid = [np.linspace(lo[i], hi[i], 16) for i in range(3)]
-        rs = reachability(model, x_s, goals, list(REACH_HORIZONS), grid, form="propagated")
-        centres = np.stack(np.meshgrid(*rs.axes, indexing="ij"), axis=-1)
         steps.append(k)
+        models.append(rec.models[k])
+        starts.append(x_s)
+        grids.append([np.linspace(lo[i], hi[i], 16) for i in range(3)])
+    # One batch: the sets' density series in one pass, the same values as one call per set.
+    for rs in reachability_batch(models, starts, goals, list(REACH_HORIZONS), grids, form="propagated"):
+        centres = np.stack(np.meshgrid(*rs.axes, indexing="ij"), axis=-1)
         for h in REACH_HORIZONS:
             sets[h].append(centres[rs.credible(0.9, horizon=h)])
     return steps, sets

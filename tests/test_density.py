@@ -5,6 +5,7 @@ import pytest
 from scipy import integrate, stats
 
 from psychic.density import log_mixture, mixture_mode, n_terms, sample_mixture
+from psychic.exceptions import ValidationError
 from psychic.linear import LinearOperator
 
 CASES = [
@@ -125,3 +126,37 @@ def test_propagated_form_matches_monte_carlo_of_the_mean_reverting_sde():
         # The paper's held drift overshoots: its mean lies far beyond the goal at 2 s.
         if tau == 2.0:
             assert model.transition(x_s, g, tau, "paper").mean[0, 0] > 0.3 + 0.5
+
+
+def _cases_with_every_window(rng, n):
+    """Columns mixing small and large jump counts (lower tails), none, the normal limit and far points."""
+    nj = np.concatenate([rng.uniform(0, 2, n), rng.uniform(200, 400, n), np.zeros(n), np.full(n, 2e6)])
+    mean = rng.normal(0, 0.1, nj.size)
+    var = rng.uniform(1e-5, 1e-2, nj.size)
+    jm, jv = rng.normal(0, 0.05, nj.size), rng.uniform(0, 1e-3, nj.size)
+    x = mean + rng.normal(0, 1, nj.size) * rng.choice([0.01, 0.3, 3.0], nj.size)  # some deep in the tails
+    return x, mean, var, nj, jm, jv
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_groups_give_the_bits_of_one_call_per_group(seed):
+    rng = np.random.default_rng(seed)
+    args = _cases_with_every_window(rng, 30)
+    for labels in (rng.integers(0, 3, args[0].size) * 5, np.repeat(np.arange(4), 30), np.zeros(120, int)):
+        got = log_mixture(*args, groups=labels)
+        ref = np.empty_like(got)
+        for g in np.unique(labels):
+            sel = labels == g
+            ref[sel] = log_mixture(*(a[sel] for a in args))
+        assert np.array_equal(got.view(np.int64), ref.view(np.int64))  # bit for bit (and -0.0, inf alike)
+
+
+def test_groups_broadcast_and_are_checked():
+    x = np.linspace(-0.2, 0.2, 7)
+    params = (np.array([[0.0], [0.05]]), 1e-4, np.array([[0.3], [30.0]]), 0.02, 1e-4)  # (2, 1) rows
+    got = log_mixture(x[None, :], *params, groups=np.arange(2)[:, None])
+    for r in range(2):
+        row = log_mixture(x, *(np.asarray(p)[r, 0] if np.ndim(p) else p for p in params))
+        assert np.array_equal(got[r], row)
+    with pytest.raises(ValidationError, match="groups"):
+        log_mixture(x, *params, groups=np.arange(3))
