@@ -34,12 +34,13 @@ __all__ = ["PROXIMITY", "goal_features", "goal_step", "goal_step_reference", "go
 PROXIMITY = 0.1
 
 
-def goal_weights(g: np.ndarray, goals: np.ndarray, proximity: float) -> np.ndarray:
-    """Eq 13's proximity weights (K,) of the point ``g``: ``softmax(-|g - g_k| / proximity)``.
+def goal_weights(g: np.ndarray | list[float], goals: np.ndarray, proximity: float) -> np.ndarray:
+    """Eq 13's proximity weights (K,) of the point ``g`` (D,) (an array or a list of floats):
+    ``softmax(-|g - g_k| / proximity)``.
 
     As ``np.linalg.norm(g - goals, axis=1)``, then the softmax, in Python floats (numpy's ``exp``
     once): the same bits."""
-    gl = g.tolist()
+    gl = g if type(g) is list else g.tolist()
     if len(gl) < 8:  # numpy sums fewer than eight values left to right
         dist = []
         for row in goals.tolist():
@@ -75,7 +76,7 @@ def goal_features(
 
 
 def goal_step(
-    g: np.ndarray,
+    g: np.ndarray | list[float],
     x: np.ndarray,
     v_dir: np.ndarray,
     s_set: float,
@@ -97,8 +98,9 @@ def goal_step(
     ``k = a + b`` and ``phi = (1 - exp(-k dt)) / k``. The result is then held within ``reach``
     (m) of the hand ``x`` and inside the ``workspace`` box (2, D) when given. ``weights``, if
     given, are :func:`goal_weights` of ``g`` (a caller that has them saves computing them again).
+    ``g`` may be a list of floats (a caller that keeps the dynamic goal as floats).
     """
-    gl, xl, vl = g.tolist(), x.tolist(), v_dir.tolist()
+    gl, xl, vl = g if type(g) is list else g.tolist(), x.tolist(), v_dir.tolist()
     s_move = 1.0 - s_set
     if goals is not None:
         w = goal_weights(g, goals, proximity) if weights is None else weights

@@ -291,7 +291,7 @@ class OnlineInference:
         leap = float(np.linalg.norm(np.sqrt(self._jump_var)[jump])) if jumped else 0.0
         self._evidence = ev = self._core.update(x, ds, dt, jumped)
         self._g = goal_step(
-            self._g, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box,
+            self._gl, x, v_dir, s, leap, self.goals, self.xi, self.proximity, dt, ev.reach, self._box,
             self._weights_g,
         )  # fmt: skip
         self._goal, self._index = self._strategy(x, self._g)
@@ -338,12 +338,13 @@ class OnlineInference:
     ) -> Belief:
         dim = x.shape[0]
         self._weights_g = None  # eq 13's weights of the dynamic goal, for its next step
+        self._gl = self._g.tolist()  # the dynamic goal as floats: the next step's state
         if self.goals is None:
             weights = np.zeros(0)
         elif self.mode == "nn":
             weights = goal_weights(x, self.goals, self.proximity)
         else:
-            self._weights_g = goal_weights(self._g, self.goals, self.proximity)
+            self._weights_g = goal_weights(self._gl, self.goals, self.proximity)
             weights = self._weights_g.copy()  # the belief's to keep or change
         h = self.horizon
         self._theta = self._sindy.features(x, self._goal)  # the next step's library rows
@@ -363,9 +364,7 @@ class OnlineInference:
             law = {"diffusion": np.maximum(s2, OperatorModel.var_floor), "jump_rate": np.array(lam)}
             linear = LinearOperator({"theta": 0.0, **law, "jump_var": np.array(jv)}, goals=self.goals)
             eager = {"model": linear, "prediction": x.copy()}
-        moments = self._km.moments()
-        if moments is not None:
-            moments.setflags(write=False)  # km is computed from it later
+        moments = self._km.moments()  # read-only: km is computed from it later
         lazy["km"] = lambda: km_summary(moments, dim)
         # The deferred fields (km, and the SINDy snapshot's model and prediction) are computed
         # from these values when first read: a loop that reads none of them skips their cost.
@@ -384,7 +383,7 @@ class OnlineInference:
                 "settled": float(s),
                 "settled_axes": s_axes,
                 "velocity": self._velocity,
-                "dynamic_goal": self._g.copy(),
+                "dynamic_goal": self._g,  # (the next step starts from its floats)
                 "horizon": h,
                 "km_moments": moments,
                 **eager,

@@ -40,10 +40,13 @@ class StreamingKM:
             self._time -= old_dt
 
     def moments(self) -> np.ndarray | None:
-        """The window's raw moments ``M1, M2, M4, M6`` (4, D), a new array; None before the first step."""
+        """The window's raw moments ``M1, M2, M4, M6`` (4, D), a new read-only array (a belief's km
+        is computed from it when read); None before the first step."""
         if not self._steps:
             return None
-        return self._sum / (1e-300 if 1e-300 > self._time else self._time)  # max(time, 1e-300)
+        moments = self._sum / (1e-300 if 1e-300 > self._time else self._time)  # max(time, 1e-300)
+        moments.setflags(write=False)
+        return moments
 
     def summary(self) -> KMSummary:
         """The window's moments and eq 8–9 parameters (zeros before the first step)."""
