@@ -4,7 +4,9 @@ Ours: ``run_episode`` on the ``two-goal`` scene (500 Hz MuJoCo physics, 20 Hz co
 closed-loop jump-drift-diffusion operator, online det inference and the MPC, run for the full
 ``--duration`` (30 s simulated; the episode does not stop at success), then its Rerun
 recording written in bulk (``write_recording``: ``send_columns`` per entity). The realtime
-factor is simulated seconds per wall second of loop + logging (target >= 50). The share of
+factor is simulated seconds per wall second of loop + logging (target >= 50), the best of
+``--repeats`` runs of the same episode (bit for bit the same each time: the spread is the host's;
+the median and the slowest are printed beside it). The share of
 wall time per stage: physics (MuJoCo steps and checks), inference (``OnlineInference.update``),
 control (the controller's ``step`` plus the direct-teleoperation reference command beside it),
 operator (the simulated hand), logging (the recording), and the loop's own bookkeeping.
@@ -78,7 +80,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--repeats", type=int, default=3, help="runs of the MPC episode (best is reported)")
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=5,
+        help="runs of the MPC episode (the best is reported, and the median)",
+    )
     ap.add_argument("--smoke", action="store_true", help="a 3 s episode, one repeat")
     args = ap.parse_args(argv)
     duration, repeats = (3.0, 1) if args.smoke else (args.duration, max(1, args.repeats))
@@ -89,12 +96,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_recording(
             episode("direct", 1.0, args.seed)[0], Path(tmp) / "warm.rrd"
         )  # imports, JIT-free warm-up
-        best = None
+        best, totals = None, []
         for r in range(repeats):
             ep, loop_s = episode("mpc", duration, args.seed)
             start = time.perf_counter()
             path = write_recording(ep, Path(tmp) / f"mpc{r}.rrd")
             log_s = time.perf_counter() - start
+            totals.append(loop_s + log_s)
             if best is None or loop_s + log_s < best[1] + best[2]:
                 best = (ep, loop_s, log_s, path.stat().st_size)
         ep, loop_s, log_s, size = best
@@ -111,7 +119,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\nMPC episode: {n} control steps, {n * ep.scene.n_substeps} physics steps, "
           f"success {ep.metrics.success}, recording {size / 1e6:.2f} MB")  # fmt: skip
     print(f"  loop {loop_s:.3f} s + logging {log_s:.3f} s = {total:.3f} s wall for {sim_s:.1f} s simulated")
-    print(f"  realtime factor: {sim_s / total:.1f}x (loop alone {sim_s / loop_s:.1f}x; target >= 50x)")
+    med, slow = sim_s / float(np.median(totals)), sim_s / max(totals)
+    print(f"  realtime factor: {sim_s / total:.1f}x (loop alone {sim_s / loop_s:.1f}x; target >= 50x), "
+          f"best of {repeats} runs of one episode; median {med:.1f}x, slowest {slow:.1f}x")  # fmt: skip
     print("  share of wall time per stage:")
     shares = dict(zip(STAGES, stages, strict=True))
     shares["logging"] = log_s
