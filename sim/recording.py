@@ -116,8 +116,8 @@ def _events(episode: Episode) -> tuple[list[int], list[str], list[str]]:
 def write_recording(episode: Episode, path: str | Path, *, reach: bool = True, reach_sets: int = 4) -> Path:
     """Write ``episode`` to ``path`` (``.rrd``) in bulk and check the file (module docstring).
 
-    ``reach_sets`` reachability sets (each ~50 ms to compute) are drawn at steps spread over the
-    episode; ``reach=False`` leaves them out.
+    ``reach_sets`` reachability sets (16^3 grids, computed in one batch: about 10-20 ms for four)
+    are drawn at steps spread over the episode; ``reach=False`` leaves them out.
 
     Raises :class:`psychic.exceptions.RecordingError` when the file was not written.
     """
