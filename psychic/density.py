@@ -209,7 +209,7 @@ def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float, groups=None
                         pos_c = pos_c[keep]
                     if not one:
                         lo_c, hi_c = lo_c[keep], hi_c[keep]
-                        hi_min = int(hi_c.min(initial=k))
+                        hi_min = int(hi_c.min()) if hi_c.size else k  # the earliest live window's end
             k += 1
         if first is None:
             return acc

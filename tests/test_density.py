@@ -151,6 +151,18 @@ def test_groups_give_the_bits_of_one_call_per_group(seed):
         assert np.array_equal(got.view(np.int64), ref.view(np.int64))  # bit for bit (and -0.0, inf alike)
 
 
+def test_groups_whose_windows_lie_far_apart_give_the_bits_of_one_call_per_group():
+    # One group's window ends near k = 10, the other's starts near k = 2e5, more than
+    # MAX_EXTRA_TERMS later: the earlier group's end must not count against the later one.
+    nj = np.array([1.0, 1.0, 2e5, 2e5])
+    x, mean, var, jm, jv = np.array([0.0, 0.5, 0.0, -0.5]), 0.0, 1.0, 0.0, 1e-6
+    got = log_mixture(x, mean, var, nj, jm, jv, groups=np.array([0, 0, 1, 1]))
+    ref = np.concatenate(
+        [log_mixture(x[:2], mean, var, nj[:2], jm, jv), log_mixture(x[2:], mean, var, nj[2:], jm, jv)]
+    )
+    assert np.array_equal(got.view(np.int64), ref.view(np.int64))
+
+
 def test_groups_broadcast_and_are_checked():
     x = np.linspace(-0.2, 0.2, 7)
     params = (np.array([[0.0], [0.05]]), 1e-4, np.array([[0.3], [30.0]]), 0.02, 1e-4)  # (2, 1) rows

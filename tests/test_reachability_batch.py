@@ -127,6 +127,18 @@ def test_a_batch_with_one_point_grids_and_many_goals_equals_one_call_each():
         assert np.array_equal(rs.logp_per_horizon, per_horizon(model, x_s, many, grid, "paper"))
 
 
+def test_horizons_whose_jump_counts_lie_far_apart_equal_one_call_each():
+    # 10 and 2e5 expected jumps: the two horizons' series windows are far more than
+    # MAX_EXTRA_TERMS apart, and each must still be that of its own call.
+    law = {"theta": np.array([1.0]), "diffusion": np.array([1e-2]), "jump_rate": np.array([1000.0]),
+           "jump_var": np.array([1e-6]), "jump_mean": np.array([0.0])}  # fmt: skip
+    model, x_s, goals, grid = LinearOperator(law), np.array([0.0]), np.array([[0.1]]), [np.linspace(-1, 1, 5)]
+    both = reachability(model, x_s, goals, [0.01, 200.0], grid)
+    for i, tau in enumerate((0.01, 200.0)):
+        one = reachability(model, x_s, goals, [tau], grid)
+        assert np.array_equal(both.logp_per_horizon[i], one.logp)
+
+
 def test_batch_arguments_are_checked():
     goals, by_name = models()
     with pytest.raises(PsychicError, match="models, starts, grids"):
