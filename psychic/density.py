@@ -132,6 +132,11 @@ def _log_factorial(k: int) -> float:
     return gammaln(k + 1.0)
 
 
+def _no_convergence(far: int, k: int) -> SolverError:
+    tail = f"the Poisson series does not converge within {MAX_EXTRA_TERMS} terms beyond its window"
+    return SolverError(f"x: {far} point(s) lie so far in the jump tail that {tail} (k = {k})")
+
+
 def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float, groups=None) -> np.ndarray:
     """The Poisson series over its window, extended point by point into the far tails (1-D arrays).
 
@@ -182,10 +187,8 @@ def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float, groups=None
         k = int(windows[:, 0].min())
         while live.size:
             if k - hi_min > MAX_EXTRA_TERMS:
-                far = live.size if one else int(np.count_nonzero(k - hi_c > MAX_EXTRA_TERMS))
-                raise SolverError(
-                    f"x: {far} point(s) lie so far in the jump tail that the Poisson series does not "
-                    f"converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
+                raise _no_convergence(
+                    live.size if one else int(np.count_nonzero(k - hi_c > MAX_EXTRA_TERMS)), k
                 )
             t = term(k, cols)
             if k < lo_max and not one:  # points whose window starts later add nothing yet
@@ -223,10 +226,8 @@ def _series(x, mean, var, n_jumps, jump_mean, jump_var, tail: float, groups=None
         k = lo_top - 1
         while live.size and k >= 0:
             if lo_top - 1 - k >= MAX_EXTRA_TERMS:
-                far = live.size if one else int(np.count_nonzero(lo_c - 1 - k >= MAX_EXTRA_TERMS))
-                raise SolverError(
-                    f"x: {far} point(s) lie so far in the jump tail that the Poisson series does not "
-                    f"converge within {MAX_EXTRA_TERMS} terms beyond its window (k = {k})"
+                raise _no_convergence(
+                    live.size if one else int(np.count_nonzero(lo_c - 1 - k >= MAX_EXTRA_TERMS)), k
                 )
             t = term(k, cols)
             waiting = not one and k >= lo_min  # points whose lower tail starts further down
