@@ -3,13 +3,16 @@
 Ours: ``run_episode`` on the ``two-goal`` scene (500 Hz MuJoCo physics, 20 Hz control) with the
 closed-loop jump-drift-diffusion operator, online det inference and the MPC, run for the full
 ``--duration`` (30 s simulated; the episode does not stop at success), then its Rerun
-recording written in bulk (``write_recording``: ``send_columns`` per entity). The realtime
+recording written in bulk (``write_recording``: ``send_columns`` per entity). It runs two ways,
+alternately: with ``overlap=True`` (the operator's steps and the online inference one control
+period ahead in a second process, as ``psychic demo`` runs) and in one process. The realtime
 factor is simulated seconds per wall second of loop + logging (target >= 50), the best of
-``--repeats`` runs of the same episode (bit for bit the same each time: the spread is the host's;
-the median and the slowest are printed beside it). The share of
-wall time per stage: physics (MuJoCo steps and checks), inference (``OnlineInference.update``),
-control (the controller's ``step`` plus the direct-teleoperation reference command beside it),
-operator (the simulated hand), logging (the recording), and the loop's own bookkeeping.
+``--repeats`` runs of the same episode (bit for bit the same each time and both ways: the
+spread is the host's; the median and the slowest are printed beside it). The share of wall
+time per stage, from the one-process runs: physics (MuJoCo steps and checks), inference
+(``OnlineInference.update``), control (the controller's ``step`` plus the direct-teleoperation
+reference command beside it), operator (the simulated hand), logging (the recording), and the
+loop's own bookkeeping.
 
 References in the same run:
 
@@ -32,16 +35,17 @@ from pathlib import Path
 
 import numpy as np
 from psychic.sim import SimulatedOperator, make_scene, run_episode, write_recording
+from psychic.sim.stream import can_run_ahead
 
 STAGES = ("physics", "inference", "control", "operator")
 
 
-def episode(controller: str, duration: float, seed: int):
+def episode(controller: str, duration: float, seed: int, overlap: bool = False):
     scene = make_scene("two-goal")
     start = time.perf_counter()
     ep = run_episode(
         scene, SimulatedOperator(), controller, seed=seed, max_duration=duration, linger_s=duration,
-        give_up_s=duration,
+        give_up_s=duration, overlap=overlap,
     )  # fmt: skip
     return ep, time.perf_counter() - start
 
@@ -92,20 +96,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     info = f"python {platform.python_version()}, {os.cpu_count()} cores"
     print(f"{info}; two-goal scene, {duration:g} s simulated")
 
+    overlap = can_run_ahead()
     with tempfile.TemporaryDirectory() as tmp:
         write_recording(
             episode("direct", 1.0, args.seed)[0], Path(tmp) / "warm.rrd"
         )  # imports, JIT-free warm-up
-        best, totals = None, []
+        runs: dict[bool, list] = {False: [], True: []}
         for r in range(repeats):
-            ep, loop_s = episode("mpc", duration, args.seed)
-            start = time.perf_counter()
-            path = write_recording(ep, Path(tmp) / f"mpc{r}.rrd")
-            log_s = time.perf_counter() - start
-            totals.append(loop_s + log_s)
-            if best is None or loop_s + log_s < best[1] + best[2]:
-                best = (ep, loop_s, log_s, path.stat().st_size)
-        ep, loop_s, log_s, size = best
+            for ahead in (True, False) if overlap else (False,):
+                ep, loop_s = episode("mpc", duration, args.seed, ahead)
+                start = time.perf_counter()
+                path = write_recording(ep, Path(tmp) / f"mpc{r}.rrd")
+                runs[ahead].append((loop_s + time.perf_counter() - start, loop_s, ep, path.stat().st_size))
+        best = {k: min(v, key=lambda run: run[0]) for k, v in runs.items() if v}
+        _, loop_s, ep, size = best[False]
         naive_s = per_step_logging(ep, Path(tmp) / "naive.rrd")
         start = time.perf_counter()
         write_recording(ep, Path(tmp) / "bulk.rrd", reach=False)
@@ -113,16 +117,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         direct, direct_s = episode("direct", duration, args.seed)
 
     sim_s = float(ep.record.t[-1])
-    total = loop_s + log_s
-    stages = ep.record.stage_time.sum(axis=0)
     n = ep.record.n_steps
     print(f"\nMPC episode: {n} control steps, {n * ep.scene.n_substeps} physics steps, "
           f"success {ep.metrics.success}, recording {size / 1e6:.2f} MB")  # fmt: skip
-    print(f"  loop {loop_s:.3f} s + logging {log_s:.3f} s = {total:.3f} s wall for {sim_s:.1f} s simulated")
-    med, slow = sim_s / float(np.median(totals)), sim_s / max(totals)
-    print(f"  realtime factor: {sim_s / total:.1f}x (loop alone {sim_s / loop_s:.1f}x; target >= 50x), "
-          f"best of {repeats} runs of one episode; median {med:.1f}x, slowest {slow:.1f}x")  # fmt: skip
-    print("  share of wall time per stage:")
+    for ahead, label in (
+        (True, "operator and inference a period ahead in a second process"),
+        (False, "one process"),
+    ):
+        if ahead not in best:
+            print(f"  ({label}: not available here: needs the fork start method and two cores)")
+            continue
+        total, loop_ahead, _, _ = best[ahead]
+        totals = [run[0] for run in runs[ahead]]
+        med, slow = sim_s / float(np.median(totals)), sim_s / max(totals)
+        print(f"  {label}: loop {loop_ahead:.3f} s + logging {total - loop_ahead:.3f} s = {total:.3f} s wall")
+        print(f"    realtime factor: {sim_s / total:.1f}x (loop alone {sim_s / loop_ahead:.1f}x; "
+              f"target >= 50x), best of {repeats} runs of one episode; median {med:.1f}x, "
+              f"slowest {slow:.1f}x")  # fmt: skip
+    if True in best:
+        ratio = [a[0] / b[0] for a, b in zip(runs[True], runs[False], strict=True)]
+        print(f"  overlapped / one process, wall of each alternate pair: median {np.median(ratio):.2f} "
+              f"(best / best {best[True][0] / best[False][0]:.2f})")  # fmt: skip
+    total, log_s = best[False][0], best[False][0] - loop_s
+    stages = ep.record.stage_time.sum(axis=0)
+    print("  share of wall time per stage (one process):")
     shares = dict(zip(STAGES, stages, strict=True))
     shares["logging"] = log_s
     shares["loop bookkeeping"] = total - sum(shares.values())

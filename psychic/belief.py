@@ -101,6 +101,13 @@ class Belief:
         state["_lazy"] = dict(lazy)
         return obj
 
+    def parts(self) -> tuple[dict[str, Callable[[], Any]], dict[str, Any]]:
+        """(the callables of the fields not computed yet, the values): ``Belief.deferred(*b.parts())``
+        is the same belief. The online inference's callables can be pickled, so a belief can be
+        sent to another process without computing what the receiver may never read."""
+        state = dict(self.__dict__)
+        return dict(state.pop("_lazy", {})), state
+
     def __getstate__(self) -> dict[str, Any]:
         """Pickle and copy the computed values, never the callables."""
         for name in list(self.__dict__.get("_lazy", ())):

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -365,7 +366,7 @@ class OnlineInference:
             linear = LinearOperator({"theta": 0.0, **law, "jump_var": np.array(jv)}, goals=self.goals)
             eager = {"model": linear, "prediction": x.copy()}
         moments = self._km.moments()  # read-only: km is computed from it later
-        lazy["km"] = lambda: km_summary(moments, dim)
+        lazy["km"] = partial(km_summary, moments, dim)
         # The deferred fields (km, and the SINDy snapshot's model and prediction) are computed
         # from these values when first read: a loop that reads none of them skips their cost.
         return Belief.deferred(

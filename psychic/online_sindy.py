@@ -13,6 +13,7 @@ and jump variance follow.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -167,18 +168,30 @@ class StreamingSindy:
         stream's noise terms ``(sigma², lambda, sigma_b²)``, each (D,) or D floats) and ``prediction`` (the
         MAP position ``horizon`` seconds ahead of ``x`` with library rows ``theta`` (D, p)), from
         this step's values whatever the stream does later."""
-        coef, x_now = self.coef, x.copy()  # (refits bind coef anew, never write it)
-        powers, degree, axes, (s2, lam, jv) = self.powers, self.degree, self._axes, noise
+        coef = self.coef  # (refits bind coef anew, never write it)
+        s2, lam, jv = noise
+        # module functions bound by partial, not closures: a belief's pending fields can be
+        # pickled (sent to another process) without computing them
+        return {
+            "model": partial(snapshot_model, self.powers, coef, s2, lam, jv, self._axes, self.degree),
+            "prediction": partial(map_prediction, x.copy(), theta, coef, horizon),
+        }
 
-        def model() -> SindyOperator:
-            snapshot = SindyOperator.from_coefficients(powers, coef, s2, lam, jv, axes=axes, degree=degree)
-            # Degree 1: the drift c0 + c1 x + c2 g is linear in x, so one exponential-integrator
-            # step is exact and the propagated transition takes one instead of 40 (the same
-            # moments to rounding).
-            snapshot.linear_drift = degree == 1
-            return snapshot
 
-        def prediction() -> np.ndarray:  # zero-mean jumps: the held-drift density's MAP is its mean
-            return x_now + c_einsum("ap,ap->a", theta, coef) * horizon
+def snapshot_model(
+    powers: np.ndarray, coef: np.ndarray, s2: Any, lam: Any, jv: Any, axes: Any, degree: int
+) -> SindyOperator:
+    """The stream's model: a :class:`psychic.SindyOperator` with the coefficients ``coef`` and
+    the noise terms ``(sigma², lambda, sigma_b²)``."""
+    snapshot = SindyOperator.from_coefficients(powers, coef, s2, lam, jv, axes=axes, degree=degree)
+    # Degree 1: the drift c0 + c1 x + c2 g is linear in x, so one exponential-integrator
+    # step is exact and the propagated transition takes one instead of 40 (the same
+    # moments to rounding).
+    snapshot.linear_drift = degree == 1
+    return snapshot
 
-        return {"model": model, "prediction": prediction}
+
+def map_prediction(x: np.ndarray, theta: np.ndarray, coef: np.ndarray, horizon: float) -> np.ndarray:
+    """The MAP position ``horizon`` seconds ahead of ``x`` with library rows ``theta`` (D, p):
+    zero-mean jumps, so the held-drift density's MAP is its mean."""
+    return x + c_einsum("ap,ap->a", theta, coef) * horizon

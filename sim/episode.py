@@ -32,6 +32,7 @@ from .metrics import EpisodeMetrics, episode_metrics
 from .operator import SimulatedOperator
 from .physics import Physics
 from .scenes import Scene
+from .stream import OperatorStream
 from .task import make_task
 
 __all__ = ["INFERENCE_DEFAULTS", "INFERENCE_MODES", "Episode", "EpisodeRecord", "run_episode"]
@@ -155,6 +156,7 @@ def run_episode(
     give_up_s: float = 3.0,
     model_every_s: float = 2.0,
     inference_options: dict[str, Any] | None = None,
+    overlap: bool = False,
 ) -> Episode:
     """Run one episode (module docstring) and return it with its metrics.
 
@@ -182,6 +184,11 @@ def run_episode(
         Period (s) at which belief models are kept for reachability sets in the recording.
     inference_options : dict, optional
         Keyword arguments of :class:`psychic.OnlineInference`, over ``INFERENCE_DEFAULTS``.
+    overlap : bool
+        Compute each period's operator step and belief one period ahead in a forked process
+        (:mod:`psychic.sim.stream`; Linux, two cores): the same episode bit for bit in less wall
+        time. ``operator`` itself is then left at its reset. Not for episodes already run in
+        parallel (``run_experiment``'s workers use the cores).
     """
     if not isinstance(scene, Scene):
         raise ValidationError(f"scene: expected a psychic.sim.Scene, got {type(scene).__name__}")
@@ -221,44 +228,47 @@ def run_episode(
     # The operator's own command, for the disagreement: what direct teleoperation would apply.
     shadow = None if name == "direct" else make_controller("direct", cfg)
     t_end, done_at = max_duration, None
-    model_next = 0.0
+    model_next, t_last = 0.0, 0.0
     k = 0
-    while True:
-        t = k * scene.control_dt
-        p, v = physics.state
-        c0 = time.perf_counter()
-        if op.fresh and inf is not None:
-            belief = inf.update(op.sample_t, op.sample)
-        c1 = time.perf_counter()
-        if ctrl is None and belief is not None:
-            ctrl = make_controller("mpc", cfg, belief.model)
-        state = np.concatenate([p, v])
-        cmd = None if ctrl is None else ctrl.step(state, op.sample, belief, t, hand_t=op.sample_t)
-        u = np.zeros(3) if cmd is None else cmd.u
-        ref = cmd if name == "direct" else shadow.step(state, op.sample, None, t, hand_t=op.sample_t)
-        c2 = time.perf_counter()  # control: the controller and the reference command beside it
-        u_op = ref.u if ref is not None and ref.hand_valid else np.full(3, np.nan)
-        rec.store(k, t, p, v, u, u_op, op, belief, cmd, physics, task)
-        if belief is not None and t >= model_next - 1e-9:
-            rec.models[k] = belief.model
-            model_next = t + model_every_s
-        if t >= t_end - 1e-9:
-            rec.stage[k] = (0.0, c1 - c0, c2 - c1, 0.0)
-            break
-        c3 = time.perf_counter()
-        op = operator.step(scene.control_dt, p)
-        c4 = time.perf_counter()
-        physics.advance(u)
-        for event in task.update(physics, (k + 1) * scene.control_dt):
-            rec.events.append((k + 1, event))
-        c5 = time.perf_counter()
-        rec.stage[k] = (c5 - c4, c1 - c0, c2 - c1, c4 - c3)
-        if task.success:
-            t_end = min(t_end, task.success_time + linger_s)
-        elif op.done and done_at is None:  # the operator has finished; the robot gets give_up_s more
-            done_at = t + scene.control_dt
-            t_end = min(t_end, done_at + give_up_s)
-        k += 1
+    with OperatorStream(operator, op, inf, scene.control_dt, ahead=overlap) as stream:
+        while True:
+            t = k * scene.control_dt
+            p, v = physics.state
+            # this period's operator step (from where the last one started) and belief
+            op, new_belief, op_s, inf_s = stream.receive()
+            belief = belief if new_belief is None else new_belief
+            if k:  # the end of the last period, now that its operator step is known
+                if task.success:
+                    t_end = min(t_end, task.success_time + linger_s)
+                elif op.done and done_at is None:  # the operator has finished; the robot gets give_up_s more
+                    done_at = t_last + scene.control_dt
+                    t_end = min(t_end, done_at + give_up_s)
+            last = t >= t_end - 1e-9
+            if not last:
+                stream.request(p)  # the next period's operator step sees the robot at p
+            c1 = time.perf_counter()
+            if ctrl is None and belief is not None:
+                ctrl = make_controller("mpc", cfg, belief.model)
+            state = np.concatenate([p, v])
+            cmd = None if ctrl is None else ctrl.step(state, op.sample, belief, t, hand_t=op.sample_t)
+            u = np.zeros(3) if cmd is None else cmd.u
+            ref = cmd if name == "direct" else shadow.step(state, op.sample, None, t, hand_t=op.sample_t)
+            c2 = time.perf_counter()  # control: the controller and the reference command beside it
+            u_op = ref.u if ref is not None and ref.hand_valid else np.full(3, np.nan)
+            rec.store(k, t, p, v, u, u_op, op, belief, cmd, physics, task)
+            if belief is not None and t >= model_next - 1e-9:
+                rec.models[k] = belief.model
+                model_next = t + model_every_s
+            if last:
+                rec.stage[k] = (0.0, inf_s, c2 - c1, op_s)
+                break
+            c4 = time.perf_counter()
+            physics.advance(u)
+            for event in task.update(physics, (k + 1) * scene.control_dt):
+                rec.events.append((k + 1, event))
+            rec.stage[k] = (time.perf_counter() - c4, inf_s, c2 - c1, op_s)
+            t_last = t
+            k += 1
     record = rec.finish(k + 1)
     metrics = episode_metrics(record, scene, task, cfg)
     fresh = record.fresh

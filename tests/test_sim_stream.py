@@ -1,0 +1,159 @@
+"""The operator's side one period ahead in a second process: the same episodes bit for bit,
+errors and a dead child reported, beliefs sent with their deferred fields pending."""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import os
+import pickle
+
+import numpy as np
+import pytest
+from psychic.control import MPCConfig
+from psychic.sim import make_scene
+from psychic.sim.episode import run_episode
+from psychic.sim.operator import SimulatedOperator
+from psychic.sim.stream import OperatorStream, can_run_ahead
+
+from psychic import Belief, OnlineInference
+from psychic.exceptions import SimulationError, ValidationError
+
+pytestmark = pytest.mark.skipif(not can_run_ahead(), reason="needs the fork start method and two cores")
+
+_TIMING = {"solve_time", "step_time", "stage_time"}
+
+
+@pytest.fixture(autouse=True)
+def _tmp_cwd(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    yield
+    assert not mp.active_children()  # every child was ended
+
+
+def _assert_same_episode(a, b):
+    for f in dataclasses.fields(a.record):
+        if f.name in _TIMING:
+            continue
+        va, vb = getattr(a.record, f.name), getattr(b.record, f.name)
+        if f.name == "models":
+            assert list(va) == list(vb)
+            for k in va:
+                np.testing.assert_array_equal(va[k].parameter_vector(), vb[k].parameter_vector())
+        elif isinstance(va, dict):
+            assert list(va) == list(vb)
+            for key in va:
+                np.testing.assert_array_equal(va[key], vb[key], err_msg=f"{f.name}.{key}")
+        elif isinstance(va, np.ndarray):
+            np.testing.assert_array_equal(va, vb, err_msg=f.name)
+        else:
+            assert va == vb, f.name
+    untimed = {"solve_time_median": 0, "solve_time_max": 0}
+    assert repr(a.metrics.to_dict() | untimed) == repr(b.metrics.to_dict() | untimed)  # (NaN: repr)
+    assert a.hand_track == b.hand_track
+
+
+@pytest.mark.parametrize(
+    ("scene_name", "controller", "operator"),
+    [
+        ("two-goal", "mpc", SimulatedOperator()),
+        # stale input: latency and dropouts, so some periods bring no fresh sample
+        ("change-of-mind", "mpc", SimulatedOperator("noisy", latency_s=0.05, dropout=0.2)),
+        ("unlisted-goal", "mpc", SimulatedOperator()),  # disc inference
+        ("single-goal", "hindsight", SimulatedOperator("laggy")),
+    ],
+)
+def test_an_overlapped_episode_is_the_same_episode_bit_for_bit(scene_name, controller, operator):
+    scene, cfg = make_scene(scene_name), MPCConfig(deadline_s=1.0)  # no solve cut short by load
+    kw = {"seed": 3, "config": cfg, "max_duration": 5.0, "linger_s": 5.0, "give_up_s": 5.0}
+    one = run_episode(scene, operator, controller, **kw)
+    two = run_episode(scene, operator, controller, overlap=True, **kw)
+    assert one.record.n_steps > 50 and one.record.fresh.sum() > 30
+    assert one.record.models  # beliefs' models were rebuilt in the parent from their parts
+    _assert_same_episode(one, two)
+
+
+def test_the_end_of_an_overlapped_episode_is_the_same():
+    # success ends the episode linger_s later; an operator that is done gives the robot give_up_s
+    scene = make_scene("single-goal")
+    kw = {"seed": 1, "max_duration": 20.0, "linger_s": 0.3, "give_up_s": 0.2}
+    one = run_episode(scene, SimulatedOperator(noiseless=True), "direct", **kw)
+    two = run_episode(scene, SimulatedOperator(noiseless=True), "direct", overlap=True, **kw)
+    assert one.metrics.success and one.record.t[-1] < 20.0
+    _assert_same_episode(one, two)
+
+
+class _FailingOperator(SimulatedOperator):
+    """Raises (or dies) at its tenth step."""
+
+    def __init__(self, die: bool = False):
+        super().__init__()
+        self.die, self.n = die, 0
+
+    def step(self, dt, seen):
+        self.n += 1
+        if self.n == 10:
+            if self.die:
+                os._exit(3)
+            raise ValidationError("seen: a test failure at step 10")
+        return super().step(dt, seen)
+
+
+def test_an_error_of_the_operator_process_is_raised_in_the_loop():
+    with pytest.raises(ValidationError, match="a test failure at step 10"):
+        run_episode(make_scene("single-goal"), _FailingOperator(), "mpc", seed=0, overlap=True)
+
+
+def test_a_dead_operator_process_is_reported():
+    with pytest.raises(SimulationError, match="died .*exit code 3"):
+        run_episode(make_scene("single-goal"), _FailingOperator(die=True), "mpc", seed=0, overlap=True)
+
+
+def test_a_stream_computes_what_the_operator_and_the_inference_would():
+    scene = make_scene("two-goal")
+    ops, infs, results = [], [], []
+    for ahead in (False, True):
+        op = SimulatedOperator()
+        first = op.reset(scene, 4)
+        inf = OnlineInference(scene.control_dt, scene.known_goals, "det")
+        ops.append(op)
+        infs.append(inf)
+        with OperatorStream(op, first, inf, scene.control_dt, ahead=ahead) as stream:
+            got = [stream.receive()]
+            for k in range(40):
+                stream.request(np.array([0.01 * k, -0.02 * k, 0.3]))
+                got.append(stream.receive())
+        results.append(got)
+    for (op_a, b_a, *_), (op_b, b_b, *_) in zip(*results, strict=True):
+        for f, va in op_a._asdict().items():
+            np.testing.assert_array_equal(va, getattr(op_b, f), err_msg=f)
+        assert (b_a is None) == (b_b is None)
+        if b_a is not None:
+            np.testing.assert_array_equal(b_a.goal_probs, b_b.goal_probs)
+            np.testing.assert_array_equal(b_a.prediction, b_b.prediction)
+            np.testing.assert_array_equal(b_a.model.parameter_vector(), b_b.model.parameter_vector())
+    assert ops[1].process is not None and ops[1]._t == 0.0  # the caller's operator stays at its reset
+    assert infs[1].n_samples_ == 0 < infs[0].n_samples_
+
+
+def test_a_beliefs_parts_rebuild_it_without_computing_its_deferred_fields():
+    scene = make_scene("two-goal")
+    op = SimulatedOperator()
+    step = op.reset(scene, 2)
+    inf = OnlineInference(scene.control_dt, scene.known_goals, "det")
+    beliefs = []
+    for _ in range(30):
+        beliefs.append(inf.update(step.sample_t, step.sample) if step.fresh else None)
+        step = op.step(scene.control_dt, np.zeros(3))
+    belief = beliefs[-1]
+    lazy, values = belief.parts()
+    assert set(lazy) == {"km", "model", "prediction"}
+    copy = Belief.deferred(*pickle.loads(pickle.dumps((lazy, values))))
+    assert "model" not in belief.__dict__  # nothing was computed by sending it
+    np.testing.assert_array_equal(copy.model.parameter_vector(), belief.model.parameter_vector())
+    np.testing.assert_array_equal(copy.prediction, belief.prediction)
+    for f in ("m1", "m2", "diffusion", "jump_rate"):
+        np.testing.assert_array_equal(getattr(copy.km, f), getattr(belief.km, f))
+    for f in values:
+        np.testing.assert_array_equal(getattr(copy, f), getattr(belief, f), err_msg=f)
+    assert belief.parts()[0] == {}  # all computed now
