@@ -230,43 +230,46 @@ def run_episode(
     t_end, done_at = max_duration, None
     model_next, t_last = 0.0, 0.0
     k = 0
-    with OperatorStream(operator, op, inf, scene.control_dt, ahead=overlap) as stream:
+    u_ref = rec.a["u_operator"]  # the reference commands, filled in as they come
+    with OperatorStream(operator, op, inf, scene.control_dt, overlap, shadow) as stream:
         while True:
             t = k * scene.control_dt
             p, v = physics.state
-            # this period's operator step (from where the last one started) and belief
-            op, new_belief, op_s, inf_s = stream.receive()
-            belief = belief if new_belief is None else new_belief
+            # this period's operator step (from where the last one started) and belief, and the
+            # last period's reference command
+            got = stream.receive()
+            op, belief = got.op, belief if got.belief is None else got.belief
             if k:  # the end of the last period, now that its operator step is known
+                _reference(rec, k - 1, got)
                 if task.success:
                     t_end = min(t_end, task.success_time + linger_s)
                 elif op.done and done_at is None:  # the operator has finished; the robot gets give_up_s more
                     done_at = t_last + scene.control_dt
                     t_end = min(t_end, done_at + give_up_s)
             last = t >= t_end - 1e-9
-            if not last:
-                stream.request(p)  # the next period's operator step sees the robot at p
+            state = np.concatenate([p, v])
+            stream.request(state, t, more=not last)  # the next period's operator step sees p
             c1 = time.perf_counter()
             if ctrl is None and belief is not None:
                 ctrl = make_controller("mpc", cfg, belief.model)
-            state = np.concatenate([p, v])
             cmd = None if ctrl is None else ctrl.step(state, op.sample, belief, t, hand_t=op.sample_t)
             u = np.zeros(3) if cmd is None else cmd.u
-            ref = cmd if name == "direct" else shadow.step(state, op.sample, None, t, hand_t=op.sample_t)
-            c2 = time.perf_counter()  # control: the controller and the reference command beside it
-            u_op = ref.u if ref is not None and ref.hand_valid else np.full(3, np.nan)
-            rec.store(k, t, p, v, u, u_op, op, belief, cmd, physics, task)
+            c2 = time.perf_counter()  # control: the controller and the reference command (stream)
+            rec.store(k, t, p, v, u, op, belief, cmd, physics, task)
+            if name == "direct" and cmd is not None and cmd.hand_valid:
+                u_ref[k] = cmd.u
             if belief is not None and t >= model_next - 1e-9:
                 rec.models[k] = belief.model
                 model_next = t + model_every_s
+            rec.stage[k] = (0.0, got.inference_s, c2 - c1, got.operator_s)
             if last:
-                rec.stage[k] = (0.0, inf_s, c2 - c1, op_s)
+                _reference(rec, k, stream.receive())
                 break
             c4 = time.perf_counter()
             physics.advance(u)
             for event in task.update(physics, (k + 1) * scene.control_dt):
                 rec.events.append((k + 1, event))
-            rec.stage[k] = (time.perf_counter() - c4, inf_s, c2 - c1, op_s)
+            rec.stage[k, 0] = time.perf_counter() - c4
             t_last = t
             k += 1
     record = rec.finish(k + 1)
@@ -319,9 +322,9 @@ class _Buffers:
         self.events: list[tuple[int, str]] = []
         self.models: dict[int, Any] = {}
 
-    def store(self, k, t, p, v, u, u_op, op, belief, cmd, physics, task) -> None:
+    def store(self, k, t, p, v, u, op, belief, cmd, physics, task) -> None:
         a = self.a
-        a["t"][k], a["p"][k], a["v"][k], a["u"][k], a["u_operator"][k] = t, p, v, u, u_op
+        a["t"][k], a["p"][k], a["v"][k], a["u"][k] = t, p, v, u
         a["hand"][k], a["fresh"][k], a["goal_index"][k] = op.hand, op.fresh, op.goal_index
         if op.sample is not None:
             a["sample"][k], a["sample_t"][k] = op.sample, op.sample_t
@@ -372,6 +375,13 @@ class _Buffers:
                 for f in _KM_FIELDS:
                     out[f][k] = getattr(km, f)
         return out
+
+
+def _reference(rec: _Buffers, k: int, got: Any) -> None:
+    """Step ``k``'s reference command (the operator's own, NaN without a valid hand) and its time."""
+    if got.u_ref is not None:
+        rec.a["u_operator"][k] = got.u_ref
+        rec.stage[k, 2] += got.reference_s
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:

@@ -1,18 +1,19 @@
 """The operator's side of an episode, optionally one control period ahead in a second process.
 
 Per control period the simulated operator moves its hand looking at the end-effector where
-the period started, and a fresh sample updates the online inference. Neither needs the
-period's command or physics, so with ``ahead=True`` a forked process computes the next
-period's operator step and belief while the caller runs the controller and the physics: on
-two cores the loop's wall time drops by the operator's and the inference's share. The values
-are the same bit for bit (the same code on the same inputs, pickled exactly); the caller's
-``operator`` object stays at its reset (the child steps its copy).
+the period started, a fresh sample updates the online inference, and the operator's own
+command (what direct teleoperation would apply, for the disagreement) follows from the
+period's robot state and sample. None of them needs the period's command or physics, so with
+``ahead=True`` a forked process computes them while the caller runs the controller and the
+physics: on two cores the loop's wall time drops by their share. The values are the same bit
+for bit (the same code on the same inputs, pickled exactly); the caller's ``operator`` and
+``reference`` objects stay at their reset (the child steps its copies).
 
-The two processes hand over through shared memory: the caller writes the robot position and a
-request number, the child answers with the pickled ``(OperatorStep, belief parts, seconds)``
-and the same number. Each side polls (spins on) the other's number: waking a sleeping process
-costs tens of microseconds here, a poll well under one; either side gives up when the other
-has died. The belief is sent with its deferred fields pending (:meth:`psychic.Belief.parts`).
+The two processes hand over through shared memory: the caller writes the robot state, the
+time and a request number, the child answers with the pickled :class:`Ahead` and the same
+number. Each side polls (spins on) the other's number: waking a sleeping process costs tens
+of microseconds here, a poll well under one; either side gives up when the other has died.
+The belief is sent with its deferred fields pending (:meth:`psychic.Belief.parts`).
 """
 
 from __future__ import annotations
@@ -21,14 +22,14 @@ import multiprocessing as mp
 import os
 import pickle
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from psychic import Belief
 from psychic.exceptions import SimulationError
 
-__all__ = ["OperatorStream", "can_run_ahead"]
+__all__ = ["Ahead", "OperatorStream", "can_run_ahead"]
 
 _BUFFER_BYTES = 1 << 22  # one period's pickled answer (a few kB with a handful of goals)
 _POLLS = 1 << 14  # polls between checks that the other process is alive
@@ -44,8 +45,23 @@ def can_run_ahead() -> bool:
     )
 
 
+class Ahead(NamedTuple):
+    """One answer: the period's operator step ``op`` and ``belief`` (None: no fresh sample
+    updated it), the previous request's reference command ``u_ref`` (D,) (NaN without a valid
+    hand; None before the first request or without a reference controller), and the seconds
+    each took."""
+
+    op: Any
+    belief: Belief | None
+    u_ref: np.ndarray | None
+    operator_s: float
+    inference_s: float
+    reference_s: float
+
+
 class OperatorStream:
-    """The simulated operator's steps and the online inference's beliefs of one episode.
+    """The simulated operator's steps, the online inference's beliefs and the operator's own
+    commands of one episode.
 
     Parameters
     ----------
@@ -53,42 +69,54 @@ class OperatorStream:
     inference : psychic.OnlineInference or None
     dt : control period (s).
     ahead : run in a forked process (:func:`can_run_ahead` must hold).
+    reference : controller or None
+        Gives the operator's own command: ``reference.step(state, op.sample, None, t,
+        hand_t=op.sample_t)``, its ``u`` where the hand was valid.
 
-    ``receive()`` returns ``(op, belief, operator_s, inference_s)`` for the current period
-    (the belief None when no fresh sample updated it); ``request(p)`` starts the next period
-    from the robot position ``p`` (m); ``close()`` ends the child.
+    ``receive()`` returns the current period's :class:`Ahead`; ``request(state, t, more)``
+    starts the reference command of the period (robot ``state`` ``[p, v]`` at time ``t``) and,
+    with ``more``, the next period's operator step looking at ``p``; after the last period's
+    request (``more=False``) one more ``receive()`` gives its reference command. ``close()``
+    ends the child.
     """
 
-    def __init__(self, operator: Any, op: Any, inference: Any, dt: float, ahead: bool) -> None:
-        self._operator, self._inference, self._dt = operator, inference, dt
-        self._op, self._p, self._k = op, None, 0
+    def __init__(
+        self, operator: Any, op: Any, inference: Any, dt: float, ahead: bool, reference: Any = None
+    ) -> None:
+        self._operator, self._inference, self._dt, self._reference = operator, inference, dt, reference
+        self._op, self._k = op, 0
+        self._asked: tuple[np.ndarray, float, bool] | None = None
         self._proc = None
         if not ahead:
             return
         if not can_run_ahead():
             raise SimulationError("overlap: needs the fork start method and two cores")
         ctx = mp.get_context("fork")
-        self._seq = np.frombuffer(ctx.RawArray("q", 3), dtype=np.int64)  # request, answer, size
+        # request, answer, answer size, more (1) or a reference command only (0)
+        self._seq = np.frombuffer(ctx.RawArray("q", 4), dtype=np.int64)
         self._seq[1] = -2  # no answer yet
-        self._pos = np.frombuffer(ctx.RawArray("d", len(op.hand)), dtype=np.float64)
+        self._state = np.frombuffer(ctx.RawArray("d", 2 * len(op.hand) + 1), dtype=np.float64)
         self._buf = memoryview(ctx.RawArray("B", _BUFFER_BYTES)).cast("B")
         self._proc = ctx.Process(target=self._serve, args=(os.getpid(),), daemon=True)
         self._proc.start()
 
     # ------------------------------------------------------------ the caller
-    def request(self, p: np.ndarray) -> None:
-        """Start the next period: the operator steps looking at ``p``."""
+    def request(self, state: np.ndarray, t: float, more: bool = True) -> None:
+        """The reference command at robot ``state`` ``[p, v]`` and time ``t`` (s), and with
+        ``more`` the next period: the operator steps looking at ``p``."""
         self._k += 1
         if self._proc is None:
-            self._p = p
+            self._asked = (state, t, more)
             return
-        self._pos[:] = p
-        self._seq[0] = self._k  # after the position (x86 keeps stores in order)
+        self._state[:-1] = state
+        self._state[-1] = t
+        self._seq[3] = int(more)
+        self._seq[0] = self._k  # after the data (x86 keeps stores in order)
 
-    def receive(self) -> tuple[Any, Belief | None, float, float]:
-        """The current period's operator step, belief (None: unchanged) and their seconds."""
+    def receive(self) -> Ahead:
+        """The answer to the last request (at the start: the first period's)."""
         if self._proc is None:
-            return self._compute(self._p)
+            return self._compute(self._asked)
         seq, k, polls = self._seq, self._k, 0
         while seq[1] != k:
             polls += 1
@@ -101,8 +129,8 @@ class OperatorStream:
         kind, value = pickle.loads(self._buf[: int(seq[2])])
         if kind == "error":
             raise value
-        op, parts, op_s, inf_s = value
-        return op, (None if parts is None else Belief.deferred(*parts)), op_s, inf_s
+        op, parts, u_ref, op_s, inf_s, ref_s = value
+        return Ahead(op, None if parts is None else Belief.deferred(*parts), u_ref, op_s, inf_s, ref_s)
 
     def close(self) -> None:
         """End the child process (idempotent)."""
@@ -122,24 +150,35 @@ class OperatorStream:
         self.close()
 
     # ------------------------------------------------------------- both sides
-    def _compute(self, p: np.ndarray | None) -> tuple[Any, Belief | None, float, float]:
-        c0 = time.perf_counter()
-        op = self._op if p is None else self._operator.step(self._dt, p)
+    def _compute(self, asked: tuple[np.ndarray, float, bool] | None) -> Ahead:
+        op, u_ref, ref_s = self._op, None, 0.0
+        if asked is not None:
+            state, t, more = asked
+            if self._reference is not None:
+                c0 = time.perf_counter()
+                ref = self._reference.step(state, op.sample, None, t, hand_t=op.sample_t)
+                u_ref = ref.u if ref.hand_valid else np.full(ref.u.shape, np.nan)
+                ref_s = time.perf_counter() - c0
+            if not more:
+                return Ahead(op, None, u_ref, 0.0, 0.0, ref_s)
         c1 = time.perf_counter()
+        if asked is not None:
+            op = self._op = self._operator.step(self._dt, asked[0][: len(op.hand)])
+        c2 = time.perf_counter()
         belief = None
         if op.fresh and self._inference is not None:
             belief = self._inference.update(op.sample_t, op.sample)
-        self._op = op
-        return op, belief, c1 - c0, time.perf_counter() - c1
+        return Ahead(op, belief, u_ref, c2 - c1, time.perf_counter() - c2, ref_s)
 
     # ------------------------------------------------------------- the child
     def _serve(self, parent: int) -> None:
         seq, k = self._seq, 0
-        p = None
+        asked = None
         while True:
             try:
-                op, belief, op_s, inf_s = self._compute(p)
-                answer = ("ok", (op, None if belief is None else belief.parts(), op_s, inf_s))
+                a = self._compute(asked)
+                parts = None if a.belief is None else a.belief.parts()
+                answer = ("ok", (a.op, parts, a.u_ref, a.operator_s, a.inference_s, a.reference_s))
                 data = pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL)
             except Exception as exc:  # handed to the caller, which raises it
                 data = _pickled_error(exc)
@@ -158,7 +197,8 @@ class OperatorStream:
             if seq[0] == _STOP:
                 return
             k += 1
-            p = self._pos.copy()
+            values = self._state.copy()
+            asked = (values[:-1], float(values[-1]), bool(seq[3]))
 
 
 def _pickled_error(exc: Exception) -> bytes:

@@ -10,7 +10,7 @@ import pickle
 
 import numpy as np
 import pytest
-from psychic.control import MPCConfig
+from psychic.control import DirectTeleop, MPCConfig
 from psychic.sim import make_scene
 from psychic.sim.episode import run_episode
 from psychic.sim.operator import SimulatedOperator
@@ -109,31 +109,45 @@ def test_a_dead_operator_process_is_reported():
         run_episode(make_scene("single-goal"), _FailingOperator(die=True), "mpc", seed=0, overlap=True)
 
 
-def test_a_stream_computes_what_the_operator_and_the_inference_would():
+def test_a_stream_computes_what_the_operator_the_inference_and_the_reference_would():
     scene = make_scene("two-goal")
-    ops, infs, results = [], [], []
+    cfg = MPCConfig(n_axes=3, dt=scene.control_dt)
+    ops, infs, refs, results = [], [], [], []
     for ahead in (False, True):
         op = SimulatedOperator()
         first = op.reset(scene, 4)
         inf = OnlineInference(scene.control_dt, scene.known_goals, "det")
+        ref = DirectTeleop(cfg)
         ops.append(op)
         infs.append(inf)
-        with OperatorStream(op, first, inf, scene.control_dt, ahead=ahead) as stream:
+        refs.append(ref)
+        with OperatorStream(op, first, inf, scene.control_dt, ahead, ref) as stream:
             got = [stream.receive()]
             for k in range(40):
-                stream.request(np.array([0.01 * k, -0.02 * k, 0.3]))
+                p = np.array([0.01 * k, -0.02 * k, 0.3])
+                stream.request(np.concatenate([p, np.full(3, 0.1)]), k * scene.control_dt, more=k < 39)
                 got.append(stream.receive())
         results.append(got)
-    for (op_a, b_a, *_), (op_b, b_b, *_) in zip(*results, strict=True):
-        for f, va in op_a._asdict().items():
-            np.testing.assert_array_equal(va, getattr(op_b, f), err_msg=f)
-        assert (b_a is None) == (b_b is None)
-        if b_a is not None:
-            np.testing.assert_array_equal(b_a.goal_probs, b_b.goal_probs)
-            np.testing.assert_array_equal(b_a.prediction, b_b.prediction)
-            np.testing.assert_array_equal(b_a.model.parameter_vector(), b_b.model.parameter_vector())
-    assert ops[1].process is not None and ops[1]._t == 0.0  # the caller's operator stays at its reset
+    assert results[0][0].u_ref is None and np.isfinite(results[0][-1].u_ref).all()
+    assert (
+        results[0][-1].belief is None and results[0][-1].op is results[0][-2].op
+    )  # the last: a reference only
+    for a, b in zip(*results, strict=True):
+        for f, va in a.op._asdict().items():
+            np.testing.assert_array_equal(va, getattr(b.op, f), err_msg=f)
+        assert (a.belief is None) == (b.belief is None) and (a.u_ref is None) == (b.u_ref is None)
+        if a.u_ref is not None:
+            np.testing.assert_array_equal(a.u_ref, b.u_ref)
+        if a.belief is not None:
+            np.testing.assert_array_equal(a.belief.goal_probs, b.belief.goal_probs)
+            np.testing.assert_array_equal(a.belief.prediction, b.belief.prediction)
+            np.testing.assert_array_equal(
+                a.belief.model.parameter_vector(), b.belief.model.parameter_vector()
+            )
+    # the caller's objects stay at their reset: the child stepped its copies
+    assert ops[1]._t == 0.0 < ops[0]._t
     assert infs[1].n_samples_ == 0 < infs[0].n_samples_
+    assert refs[1].stats["steps"] == 0 < refs[0].stats["steps"]
 
 
 def test_a_beliefs_parts_rebuild_it_without_computing_its_deferred_fields():
