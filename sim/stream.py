@@ -34,6 +34,9 @@ __all__ = ["Ahead", "OperatorStream", "can_run_ahead"]
 _BUFFER_BYTES = 1 << 22  # one period's pickled answer (a few kB with a handful of goals)
 _POLLS = 1 << 14  # polls between checks that the other process is alive
 _STOP = -1
+# protocol 4: numpy rebuilds each array in C (5 calls a Python function per array); the
+# caller unpickles 15 % faster on an answer with a dozen small arrays
+_PROTOCOL = 4
 
 
 def can_run_ahead() -> bool:
@@ -179,7 +182,7 @@ class OperatorStream:
                 a = self._compute(asked)
                 parts = None if a.belief is None else a.belief.parts()
                 answer = ("ok", (a.op, parts, a.u_ref, a.operator_s, a.inference_s, a.reference_s))
-                data = pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL)
+                data = pickle.dumps(answer, protocol=_PROTOCOL)
             except Exception as exc:  # handed to the caller, which raises it
                 data = _pickled_error(exc)
             if len(data) > _BUFFER_BYTES:
@@ -203,6 +206,6 @@ class OperatorStream:
 
 def _pickled_error(exc: Exception) -> bytes:
     try:
-        return pickle.dumps(("error", exc), protocol=pickle.HIGHEST_PROTOCOL)
+        return pickle.dumps(("error", exc), protocol=_PROTOCOL)
     except Exception:
         return pickle.dumps(("error", SimulationError(f"overlap: {type(exc).__name__}: {exc}")))
