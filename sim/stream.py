@@ -21,6 +21,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import pickle
+import signal
 import time
 from typing import Any, NamedTuple
 
@@ -175,6 +176,7 @@ class OperatorStream:
 
     # ------------------------------------------------------------- the child
     def _serve(self, parent: int) -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's, which ends this
         seq, k = self._seq, 0
         asked = None
         while True:
