@@ -4,9 +4,15 @@ Per control period (``scene.control_dt``, 20 Hz by default) the loop
 
 1. hands the newest operator sample (if a fresh one arrived) to :class:`psychic.OnlineInference`;
 2. asks the controller for a command from the robot state, the sample and the belief;
-3. lets the simulated operator move its hand for one period, looking at the end-effector;
+3. lets the simulated operator move its hand for one period, looking at the end-effector where
+   the period started;
 4. advances the physics by one period (``scene.n_substeps`` MuJoCo steps, 500 Hz by default)
    under that command, and lets the task grasp, release or score.
+
+Steps 1 and 3, and the operator's own command beside step 2 (what direct teleoperation would
+apply, for the disagreement), need only the robot state at the period's start:
+:class:`~psychic.sim.stream.OperatorStream` computes them, with ``overlap=True`` one period
+ahead in a second process while this one runs the controller and the physics.
 
 Everything is recorded per step in an :class:`EpisodeRecord`; the metrics are computed from the
 record afterwards (:mod:`psychic.sim.metrics`), and so is the Rerun recording
@@ -185,10 +191,10 @@ def run_episode(
     inference_options : dict, optional
         Keyword arguments of :class:`psychic.OnlineInference`, over ``INFERENCE_DEFAULTS``.
     overlap : bool
-        Compute each period's operator step and belief one period ahead in a forked process
-        (:mod:`psychic.sim.stream`; Linux, two cores): the same episode bit for bit in less wall
-        time. ``operator`` itself is then left at its reset. Not for episodes already run in
-        parallel (``run_experiment``'s workers use the cores).
+        Compute each period's operator step, belief and reference command one period ahead in
+        a forked process (:mod:`psychic.sim.stream`; Linux on x86, two cores): the same episode
+        bit for bit in less wall time. ``operator`` itself is then left at its reset. Not for
+        episodes already run in parallel (``run_experiment``'s workers use the cores).
     """
     if not isinstance(scene, Scene):
         raise ValidationError(f"scene: expected a psychic.sim.Scene, got {type(scene).__name__}")
@@ -230,7 +236,6 @@ def run_episode(
     t_end, done_at = max_duration, None
     model_next, t_last = 0.0, 0.0
     k = 0
-    u_ref = rec.a["u_operator"]  # the reference commands, filled in as they come
     with OperatorStream(operator, op, inf, scene.control_dt, overlap, shadow) as stream:
         while True:
             t = k * scene.control_dt
@@ -256,8 +261,8 @@ def run_episode(
             u = np.zeros(3) if cmd is None else cmd.u
             c2 = time.perf_counter()  # control: the controller and the reference command (stream)
             rec.store(k, t, p, v, u, op, belief, cmd, physics, task)
-            if name == "direct" and cmd is not None and cmd.hand_valid:
-                u_ref[k] = cmd.u
+            if name == "direct" and cmd is not None and cmd.hand_valid:  # its own reference
+                rec.a["u_operator"][k] = cmd.u
             if belief is not None and t >= model_next - 1e-9:
                 rec.models[k] = belief.model
                 model_next = t + model_every_s

@@ -21,6 +21,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import pickle
+import platform
 import signal
 import time
 from typing import Any, NamedTuple
@@ -41,11 +42,14 @@ _PROTOCOL = 4
 
 
 def can_run_ahead() -> bool:
-    """Whether ``ahead=True`` can work here: the fork start method and at least two cores."""
+    """Whether ``ahead=True`` can work here: the fork start method, at least two cores, an x86
+    processor (whose stores reach the other core in program order, which the hand-over relies
+    on: it has no memory barriers) and not a daemonic process (which may not start one)."""
     return (
         "fork" in mp.get_all_start_methods()
         and (os.cpu_count() or 1) >= 2
-        and not mp.current_process().daemon  # (a daemonic process may not start one)
+        and platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+        and not mp.current_process().daemon
     )
 
 
@@ -90,11 +94,12 @@ class OperatorStream:
         self._operator, self._inference, self._dt, self._reference = operator, inference, dt, reference
         self._op, self._k = op, 0
         self._asked: tuple[np.ndarray, float, bool] | None = None
-        self._proc = None
+        self._got, self._answer = -1, None  # the last request received and its answer
+        self._proc, self._closed = None, False
         if not ahead:
             return
         if not can_run_ahead():
-            raise SimulationError("overlap: needs the fork start method and two cores")
+            raise SimulationError("overlap: needs the fork start method, two cores and an x86 processor")
         ctx = mp.get_context("fork")
         # request, answer, answer size, more (1) or a reference command only (0)
         self._seq = np.frombuffer(ctx.RawArray("q", 4), dtype=np.int64)
@@ -108,6 +113,8 @@ class OperatorStream:
     def request(self, state: np.ndarray, t: float, more: bool = True) -> None:
         """The reference command at robot ``state`` ``[p, v]`` and time ``t`` (s), and with
         ``more`` the next period: the operator steps looking at ``p``."""
+        if self._got != self._k or self._closed:
+            raise SimulationError("overlap: a request before the last answer was received, or after close")
         self._k += 1
         if self._proc is None:
             self._asked = (state, t, more)
@@ -119,8 +126,14 @@ class OperatorStream:
 
     def receive(self) -> Ahead:
         """The answer to the last request (at the start: the first period's)."""
+        if self._got == self._k:
+            return self._answer
+        if self._closed:
+            raise SimulationError("overlap: the stream is closed")
         if self._proc is None:
-            return self._compute(self._asked)
+            self._answer = self._compute(self._asked)
+            self._got = self._k
+            return self._answer
         seq, k, polls = self._seq, self._k, 0
         while seq[1] != k:
             polls += 1
@@ -134,10 +147,14 @@ class OperatorStream:
         if kind == "error":
             raise value
         op, parts, u_ref, op_s, inf_s, ref_s = value
-        return Ahead(op, None if parts is None else Belief.deferred(*parts), u_ref, op_s, inf_s, ref_s)
+        belief = None if parts is None else Belief.deferred(*parts)
+        self._answer = Ahead(op, belief, u_ref, op_s, inf_s, ref_s)
+        self._got = k
+        return self._answer
 
     def close(self) -> None:
-        """End the child process (idempotent)."""
+        """End the child process (idempotent); the stream answers nothing new after it."""
+        self._closed = True
         proc, self._proc = self._proc, None
         if proc is None:
             return

@@ -171,3 +171,27 @@ def test_a_beliefs_parts_rebuild_it_without_computing_its_deferred_fields():
     for f in values:
         np.testing.assert_array_equal(getattr(copy, f), getattr(belief, f), err_msg=f)
     assert belief.parts()[0] == {}  # all computed now
+
+
+@pytest.mark.parametrize("ahead", [False, True])
+def test_a_stream_refuses_a_request_out_of_turn_and_after_close(ahead):
+    scene = make_scene("single-goal")
+    op = SimulatedOperator()
+    first = op.reset(scene, 0)
+    stream = OperatorStream(op, first, None, scene.control_dt, ahead)
+    state = np.zeros(6)
+    with pytest.raises(SimulationError, match="before the last answer"):
+        stream.request(state, 0.0)  # the first answer was not received yet
+    a = stream.receive()
+    assert stream.receive() is a  # read again: the same answer, nothing stepped twice
+    stream.request(state, 0.0)
+    with pytest.raises(SimulationError, match="before the last answer"):
+        stream.request(state, 0.05)
+    b = stream.receive()
+    twin = SimulatedOperator()
+    twin.reset(scene, 0)
+    np.testing.assert_array_equal(b.op.hand, twin.step(scene.control_dt, state[:3]).hand)  # one step
+    stream.close()
+    stream.close()  # idempotent
+    with pytest.raises(SimulationError, match="after close"):
+        stream.request(state, 0.05)
