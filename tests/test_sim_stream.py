@@ -27,8 +27,9 @@ _TIMING = {"solve_time", "step_time", "stage_time"}
 @pytest.fixture(autouse=True)
 def _tmp_cwd(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
+    before = set(mp.active_children())  # (other tests' worker pools may be alive)
     yield
-    assert not mp.active_children()  # every child was ended
+    assert not set(mp.active_children()) - before  # every child of this test was ended
 
 
 def _assert_same_episode(a, b):
