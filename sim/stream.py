@@ -33,7 +33,8 @@ from psychic.exceptions import SimulationError
 
 __all__ = ["Ahead", "OperatorStream", "can_run_ahead"]
 
-_BUFFER_BYTES = 1 << 22  # one period's pickled answer (a few kB with a handful of goals)
+# one period's pickled answer: a few kB with a handful of goals (4 MB took 3 ms to allocate)
+_BUFFER_BYTES = 1 << 20
 _POLLS = 1 << 14  # polls between checks that the other process is alive
 _STOP = -1
 # protocol 4: numpy rebuilds each array in C (5 calls a Python function per array); the
