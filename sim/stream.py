@@ -48,10 +48,19 @@ def can_run_ahead() -> bool:
     on: it has no memory barriers) and not a daemonic process (which may not start one)."""
     return (
         "fork" in mp.get_all_start_methods()
-        and (os.cpu_count() or 1) >= 2
+        and _usable_cores() >= 2
         and platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
         and not mp.current_process().daemon
     )
+
+
+def _usable_cores() -> int:
+    """The cores this process may run on (its affinity; the machine's count without it): with
+    one, the polling processes would take turns on it a time slice at a time."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this platform
+        return os.cpu_count() or 1
 
 
 class Ahead(NamedTuple):

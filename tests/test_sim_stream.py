@@ -196,3 +196,10 @@ def test_a_stream_refuses_a_request_out_of_turn_and_after_close(ahead):
     stream.close()  # idempotent
     with pytest.raises(SimulationError, match="after close"):
         stream.request(state, 0.05)
+
+
+def test_overlap_needs_two_usable_cores(monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # e.g. taskset -c 0
+    assert not can_run_ahead()
+    with pytest.raises(SimulationError, match="overlap: needs .*two cores"):
+        run_episode(make_scene("single-goal"), SimulatedOperator(), "direct", seed=0, overlap=True)
