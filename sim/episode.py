@@ -194,7 +194,8 @@ def run_episode(
         Compute each period's operator step, belief and reference command one period ahead in
         a forked process (:mod:`psychic.sim.stream`; Linux on x86, two cores): the same episode
         bit for bit in less wall time. ``operator`` itself is then left at its reset. Not for
-        episodes already run in parallel (``run_experiment``'s workers use the cores).
+        episodes already run in parallel (``run_experiment``'s workers use the cores), nor on a
+        busy machine: with two other busy processes on two cores it took 1.1-1.5x the time.
     """
     if not isinstance(scene, Scene):
         raise ValidationError(f"scene: expected a psychic.sim.Scene, got {type(scene).__name__}")

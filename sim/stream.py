@@ -12,7 +12,9 @@ for bit (the same code on the same inputs, pickled exactly); the caller's ``oper
 The two processes hand over through shared memory: the caller writes the robot state, the
 time and a request number, the child answers with the pickled :class:`Ahead` and the same
 number. Each side polls (spins on) the other's number: waking a sleeping process costs tens
-of microseconds here, a poll well under one; either side gives up when the other has died.
+of microseconds here, a poll well under one. Every thousand polls it yields its core (on a
+loaded machine the other process may be waiting for it), and it gives up when the other has
+died.
 The belief is sent with its deferred fields pending (:meth:`psychic.Belief.parts`).
 """
 
@@ -36,6 +38,7 @@ __all__ = ["Ahead", "OperatorStream", "can_run_ahead"]
 # one period's pickled answer: a few kB with a handful of goals (4 MB took 3 ms to allocate)
 _BUFFER_BYTES = 1 << 20
 _POLLS = 1 << 14  # polls between checks that the other process is alive
+_YIELD = 1 << 10  # polls between giving the core away (a loaded machine: the other may need it)
 _STOP = -1
 # protocol 4: numpy rebuilds each array in C (5 calls a Python function per array); the
 # caller unpickles 15 % faster on an answer with a dozen small arrays
@@ -147,6 +150,8 @@ class OperatorStream:
         seq, k, polls = self._seq, self._k, 0
         while seq[1] != k:
             polls += 1
+            if not polls % _YIELD:
+                os.sched_yield()
             if polls == _POLLS:
                 polls = 0
                 if not self._proc.is_alive():
@@ -222,6 +227,8 @@ class OperatorStream:
             polls = 0
             while seq[0] == k:
                 polls += 1
+                if not polls % _YIELD:
+                    os.sched_yield()
                 if polls == _POLLS:
                     polls = 0
                     if os.getppid() != parent:
