@@ -203,3 +203,15 @@ def test_overlap_needs_two_usable_cores(monkeypatch):
     assert not can_run_ahead()
     with pytest.raises(SimulationError, match="overlap: needs .*two cores"):
         run_episode(make_scene("single-goal"), SimulatedOperator(), "direct", seed=0, overlap=True)
+
+
+def test_an_error_that_cannot_be_pickled_arrives_as_its_message():
+    class LocalError(Exception):  # a local class: pickle cannot find it by name
+        pass
+
+    class Failing(SimulatedOperator):
+        def step(self, dt, seen):
+            raise LocalError("the operator broke")
+
+    with pytest.raises(SimulationError, match="overlap: LocalError: the operator broke"):
+        run_episode(make_scene("single-goal"), Failing(), "direct", seed=0, overlap=True)
