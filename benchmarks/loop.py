@@ -4,8 +4,8 @@ Ours: ``run_episode`` on the ``two-goal`` scene (500 Hz MuJoCo physics, 20 Hz co
 closed-loop jump-drift-diffusion operator, online det inference and the MPC, run for the full
 ``--duration`` (30 s simulated; the episode does not stop at success), then its Rerun
 recording written in bulk (``write_recording``: ``send_columns`` per entity). It runs two ways,
-alternately: with ``overlap=True`` (the operator's steps and the online inference one control
-period ahead in a second process, as ``psychic demo`` runs) and in one process. The realtime
+alternately: with ``overlap=True`` (the operator's steps, the online inference and the
+operator's reference command one control period ahead in a second process) and in one process. The realtime
 factor is simulated seconds per wall second of loop + logging (target >= 50), the best of
 ``--repeats`` runs of the same episode (bit for bit the same each time and both ways: the
 spread is the host's; the median and the slowest are printed beside it). The share of wall
@@ -99,8 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     overlap = can_run_ahead()
     with tempfile.TemporaryDirectory() as tmp:
         write_recording(
-            episode("direct", 1.0, args.seed)[0], Path(tmp) / "warm.rrd"
-        )  # imports, JIT-free warm-up
+            episode("mpc", 1.0, args.seed)[0], Path(tmp) / "warm.rrd"
+        )  # warm-up: imports, the MPC's built functions, the recording path
         runs: dict[bool, list] = {False: [], True: []}
         for r in range(repeats):
             for ahead in (True, False) if overlap else (False,):
@@ -121,11 +121,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\nMPC episode: {n} control steps, {n * ep.scene.n_substeps} physics steps, "
           f"success {ep.metrics.success}, recording {size / 1e6:.2f} MB")  # fmt: skip
     for ahead, label in (
-        (True, "operator and inference a period ahead in a second process"),
+        (True, "operator, inference and reference a period ahead in a second process"),
         (False, "one process"),
     ):
         if ahead not in best:
-            print(f"  ({label}: not available here: needs the fork start method and two cores)")
+            print(f"  ({label}: not available here: see psychic.sim.stream.can_run_ahead)")
             continue
         total, loop_ahead, _, _ = best[ahead]
         totals = [run[0] for run in runs[ahead]]

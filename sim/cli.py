@@ -119,7 +119,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from .operator import SimulatedOperator
     from .recording import episode_summary, write_recording
     from .scenes import make_scene
-    from .stream import can_run_ahead
 
     output_path(args.out, "--out", directory=True)  # before the episodes run, not after
     start = time.perf_counter()
@@ -130,12 +129,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "the robot,\nonline goal inference and the shared-control MPC, beside direct teleoperation "
         "on the same seed.\n"
     )
-    # the operator and the inference a period ahead on the second core (the same episodes)
-    ahead = can_run_ahead()
-    runs = {
-        c: run_episode(scene, SimulatedOperator(), c, seed=args.seed, overlap=ahead)
-        for c in ("mpc", "direct")
-    }
+    runs = {c: run_episode(scene, SimulatedOperator(), c, seed=args.seed) for c in ("mpc", "direct")}
     out = Path(args.out)
     paths = {
         c: write_recording(ep, out / f"demo-{scene.name}-{c}-seed{args.seed}.rrd") for c, ep in runs.items()

@@ -193,9 +193,11 @@ def run_episode(
     overlap : bool
         Compute each period's operator step, belief and reference command one period ahead in
         a forked process (:mod:`psychic.sim.stream`; Linux on x86, two cores): the same episode
-        bit for bit in less wall time. ``operator`` itself is then left at its reset. Not for
-        episodes already run in parallel (``run_experiment``'s workers use the cores), nor on a
-        busy machine: with two other busy processes on two cores it took 1.1-1.5x the time.
+        bit for bit, in less wall time for episodes longer than a few seconds (the fork costs
+        about 10 ms; a 30 s MPC episode took 0.72-0.76 of the time). ``operator`` itself is
+        then left at its reset. Not for episodes already run in parallel (``run_experiment``'s
+        workers use the cores), nor on a busy machine (with two other busy processes on two
+        cores it took 1.1-1.5x the time).
     """
     if not isinstance(scene, Scene):
         raise ValidationError(f"scene: expected a psychic.sim.Scene, got {type(scene).__name__}")
