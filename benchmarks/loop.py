@@ -102,8 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             episode("mpc", 1.0, args.seed)[0], Path(tmp) / "warm.rrd"
         )  # warm-up: imports, the MPC's built functions, the recording path
         runs: dict[bool, list] = {False: [], True: []}
-        for r in range(repeats):
-            for ahead in (True, False) if overlap else (False,):
+        for r in range(repeats):  # alternate pairs, each way first in turn
+            for ahead in ((True, False) if r % 2 == 0 else (False, True)) if overlap else (False,):
                 ep, loop_s = episode("mpc", duration, args.seed, ahead)
                 start = time.perf_counter()
                 path = write_recording(ep, Path(tmp) / f"mpc{r}.rrd")
@@ -134,6 +134,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"    realtime factor: {sim_s / total:.1f}x (loop alone {sim_s / loop_ahead:.1f}x; "
               f"target >= 50x), best of {repeats} runs of one episode; median {med:.1f}x, "
               f"slowest {slow:.1f}x")  # fmt: skip
+    every = [run[2].record for way in runs.values() for run in way]
+    same = all(np.array_equal(r.u, every[0].u) and np.array_equal(r.p, every[0].p) for r in every)
+    print(f"  the {len(every)} runs are one episode bit for bit (commands and positions): {same}")
     if True in best:
         ratio = [a[0] / b[0] for a, b in zip(runs[True], runs[False], strict=True)]
         print(f"  overlapped / one process, wall of each alternate pair: median {np.median(ratio):.2f} "

@@ -69,9 +69,10 @@ class EpisodeRecord:
     ``cmd_goal`` (NaN when none), ``status``, ``fallback`` ("" when none), ``solve_time``,
     ``step_time``, ``plan`` and ``rollout`` (n, N+1, 3). Task: ``object_p`` (n, 3) or None,
     ``grasped``, ``events`` [(step, text)]. ``stage_time`` (n, 4) wall seconds per step in
-    physics, inference, control (the controller and the direct-teleoperation reference command
-    of ``u_operator``) and operator. ``models`` {step: belief model} every
-    ``model_every_s`` (for reachability sets in the recording).
+    physics, inference, control (the controller and the reference command of ``u_operator``)
+    and operator (the step that made row k's sample; with overlap, inference, operator and
+    reference are the second process's, spent beside the others). ``models`` {step: belief
+    model} every ``model_every_s`` (for reachability sets in the recording).
     """
 
     t: np.ndarray
@@ -193,11 +194,11 @@ def run_episode(
     overlap : bool
         Compute each period's operator step, belief and reference command one period ahead in
         a forked process (:mod:`psychic.sim.stream`; Linux on x86, two cores): the same episode
-        bit for bit, in less wall time for episodes longer than a few seconds (the fork costs
-        about 10 ms; a 30 s MPC episode took 0.72-0.76 of the time). ``operator`` itself is
-        then left at its reset. Not for episodes already run in parallel (``run_experiment``'s
-        workers use the cores), nor on a busy machine (with two other busy processes on two
-        cores it took 1.1-1.5x the time).
+        bit for bit (no MPC solve reaching its deadline), in less wall time for episodes longer
+        than a few seconds (the fork costs about 10 ms; a 30 s MPC episode took 0.72-0.76 of
+        the time). ``operator`` itself is then left at its reset. Not for episodes already run
+        in parallel (``run_experiment``'s workers use the cores), nor on a busy machine (with
+        two other busy processes on two cores it took 1.1-1.5x the time).
     """
     if not isinstance(scene, Scene):
         raise ValidationError(f"scene: expected a psychic.sim.Scene, got {type(scene).__name__}")

@@ -26,6 +26,8 @@ import pickle
 import platform
 import signal
 import time
+import traceback
+import weakref
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -33,7 +35,7 @@ import numpy as np
 from psychic import Belief
 from psychic.exceptions import SimulationError
 
-__all__ = ["Ahead", "OperatorStream", "can_run_ahead"]
+__all__ = ["Ahead", "OperatorStream", "can_run_ahead", "why_not_ahead"]
 
 # one period's pickled answer: a few kB with a handful of goals (4 MB took 3 ms to allocate)
 _BUFFER_BYTES = 1 << 20
@@ -46,15 +48,25 @@ _PROTOCOL = 4
 
 
 def can_run_ahead() -> bool:
-    """Whether ``ahead=True`` can work here: the fork start method, at least two cores, an x86
-    processor (whose stores reach the other core in program order, which the hand-over relies
-    on: it has no memory barriers) and not a daemonic process (which may not start one)."""
-    return (
-        "fork" in mp.get_all_start_methods()
-        and _usable_cores() >= 2
-        and platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
-        and not mp.current_process().daemon
-    )
+    """Whether ``ahead=True`` can work here (:func:`why_not_ahead` says why not)."""
+    return not why_not_ahead()
+
+
+def why_not_ahead() -> str:
+    """What keeps ``ahead=True`` from working here ("" when nothing does): it needs the fork
+    start method, two cores this process may run on, an x86 processor (whose stores reach the
+    other core in program order, which the hand-over relies on: it has no memory barriers) and
+    a process that is not daemonic (which may not start one)."""
+    reasons = []
+    if "fork" not in mp.get_all_start_methods():
+        reasons.append(f"no fork start method (only {mp.get_all_start_methods()})")
+    if (cores := _usable_cores()) < 2:
+        reasons.append(f"{cores} usable core")
+    if (machine := platform.machine()).lower() not in ("x86_64", "amd64", "i386", "i686"):
+        reasons.append(f"machine {machine!r}, not x86")
+    if mp.current_process().daemon:
+        reasons.append("a daemonic process")
+    return "; ".join(reasons)
 
 
 def _usable_cores() -> int:
@@ -111,8 +123,8 @@ class OperatorStream:
         self._proc, self._closed = None, False
         if not ahead:
             return
-        if not can_run_ahead():
-            raise SimulationError("overlap: needs the fork start method, two cores and an x86 processor")
+        if why := why_not_ahead():
+            raise SimulationError(f"overlap: not possible here ({why})")
         ctx = mp.get_context("fork")
         # request, answer, answer size, more (1) or a reference command only (0)
         self._seq = np.frombuffer(ctx.RawArray("q", 4), dtype=np.int64)
@@ -121,6 +133,8 @@ class OperatorStream:
         self._buf = memoryview(ctx.RawArray("B", _BUFFER_BYTES)).cast("B")
         self._proc = ctx.Process(target=self._serve, args=(os.getpid(),), daemon=True)
         self._proc.start()
+        # a stream dropped without close() must not leave its child polling a core
+        self._end = weakref.finalize(self, _end_child, self._seq, self._proc)
 
     # ------------------------------------------------------------ the caller
     def request(self, state: np.ndarray, t: float, more: bool = True) -> None:
@@ -129,8 +143,8 @@ class OperatorStream:
         if self._got != self._k or self._closed:
             raise SimulationError("overlap: a request before the last answer was received, or after close")
         self._k += 1
-        if self._proc is None:
-            self._asked = (state, t, more)
+        if self._proc is None:  # a copy, as the child's is: a controller may write into its input
+            self._asked = (state.copy(), t, more)
             return
         self._state[:-1] = state
         self._state[-1] = t
@@ -160,9 +174,14 @@ class OperatorStream:
                     )
         kind, value = pickle.loads(self._buf[: int(seq[2])])
         if kind == "error":
-            raise value
-        op, parts, u_ref, op_s, inf_s, ref_s = value
-        belief = None if parts is None else Belief.deferred(*parts)
+            exc, where = value
+            raise exc from _ChildTraceback(where)
+        op, parts, read_only, u_ref, op_s, inf_s, ref_s = value
+        belief = None
+        if parts is not None:
+            for name in read_only:  # (pickle makes every array writeable)
+                parts[1][name].flags.writeable = False
+            belief = Belief.deferred(*parts)
         self._answer = Ahead(op, belief, u_ref, op_s, inf_s, ref_s)
         self._got = k
         return self._answer
@@ -170,14 +189,9 @@ class OperatorStream:
     def close(self) -> None:
         """End the child process (idempotent); the stream answers nothing new after it."""
         self._closed = True
-        proc, self._proc = self._proc, None
-        if proc is None:
-            return
-        self._seq[0] = _STOP
-        proc.join(timeout=5.0)
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
+        if self._proc is not None:
+            self._proc = None
+            self._end()
 
     def __enter__(self) -> OperatorStream:
         return self
@@ -209,13 +223,19 @@ class OperatorStream:
     # ------------------------------------------------------------- the child
     def _serve(self, parent: int) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's, which ends this
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the caller's handler
         seq, k = self._seq, 0
         asked = None
         while True:
             try:
                 a = self._compute(asked)
-                parts = None if a.belief is None else a.belief.parts()
-                answer = ("ok", (a.op, parts, a.u_ref, a.operator_s, a.inference_s, a.reference_s))
+                parts, read_only = None, ()
+                if a.belief is not None:
+                    parts = a.belief.parts()
+                    read_only = [
+                        k for k, v in parts[1].items() if type(v) is np.ndarray and not v.flags.writeable
+                    ]
+                answer = ("ok", (a.op, parts, read_only, a.u_ref, a.operator_s, a.inference_s, a.reference_s))
                 data = pickle.dumps(answer, protocol=_PROTOCOL)
             except Exception as exc:  # handed to the caller, which raises it
                 data = _pickled_error(exc)
@@ -240,8 +260,27 @@ class OperatorStream:
             asked = (values[:-1], float(values[-1]), bool(seq[3]))
 
 
+class _ChildTraceback(Exception):
+    """Where an error of the operator process was raised (its traceback, as text)."""
+
+
 def _pickled_error(exc: Exception) -> bytes:
+    """``("error", (exc, its traceback))`` pickled, or a :class:`SimulationError` naming it
+    when ``exc`` does not survive the round trip (a constructor taking other arguments)."""
+    where = traceback.format_exc()
     try:
-        return pickle.dumps(("error", exc), protocol=_PROTOCOL)
+        data = pickle.dumps(("error", (exc, where)), protocol=_PROTOCOL)
+        pickle.loads(data)
+        return data
     except Exception:
-        return pickle.dumps(("error", SimulationError(f"overlap: {type(exc).__name__}: {exc}")))
+        error = SimulationError(f"overlap: {type(exc).__name__}: {exc}")
+        return pickle.dumps(("error", (error, where)), protocol=_PROTOCOL)
+
+
+def _end_child(seq: np.ndarray, proc: Any) -> None:
+    """Tell the child to stop, and kill it if it has not within 5 s."""
+    seq[0] = _STOP
+    proc.join(timeout=5.0)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()

@@ -10,7 +10,7 @@ import pickle
 
 import numpy as np
 import pytest
-from psychic.control import DirectTeleop, MPCConfig
+from psychic.control import Command, DirectTeleop, MPCConfig
 from psychic.sim import make_scene
 from psychic.sim.episode import run_episode
 from psychic.sim.operator import SimulatedOperator
@@ -19,7 +19,7 @@ from psychic.sim.stream import OperatorStream, can_run_ahead
 from psychic import Belief, OnlineInference
 from psychic.exceptions import SimulationError, ValidationError
 
-pytestmark = pytest.mark.skipif(not can_run_ahead(), reason="needs the fork start method and two cores")
+needs_fork = pytest.mark.skipif(not can_run_ahead(), reason="overlap is not possible here")
 
 _TIMING = {"solve_time", "step_time", "stage_time"}
 
@@ -54,34 +54,76 @@ def _assert_same_episode(a, b):
     assert a.hand_track == b.hand_track
 
 
+class _Still:
+    """Commands no acceleration: the robot never gets there, the episode ends by giving up."""
+
+    def __init__(self):
+        self.config = MPCConfig()
+
+    def reset(self):
+        pass
+
+    def step(self, state, hand, belief=None, t=None, *, hand_t=None):
+        plan = np.zeros((self.config.horizon + 1, 3))
+        return Command(np.zeros(3), plan, plan, 0.0, None, "policy", 0.0, 0.0, None)
+
+
+def _replayed_reference(rec, dt):
+    """``u_operator`` from a fresh DirectTeleop on the record's states and samples."""
+    ref, out = DirectTeleop(MPCConfig(n_axes=3, dt=dt)), np.full_like(rec.u, np.nan)
+    for k in range(rec.n_steps):
+        hand = None if np.isnan(rec.sample[k]).all() else rec.sample[k]
+        cmd = ref.step(np.concatenate([rec.p[k], rec.v[k]]), hand, None, rec.t[k], hand_t=rec.sample_t[k])
+        if cmd.hand_valid:
+            out[k] = cmd.u
+    return out
+
+
+@needs_fork
 @pytest.mark.parametrize(
-    ("scene_name", "controller", "operator"),
+    ("scene_name", "controller", "operator", "ends"),
     [
-        ("two-goal", "mpc", SimulatedOperator()),
+        ("two-goal", "mpc", SimulatedOperator(), "max_duration"),
         # stale input: latency and dropouts, so some periods bring no fresh sample
-        ("change-of-mind", "mpc", SimulatedOperator("noisy", latency_s=0.05, dropout=0.2)),
-        ("unlisted-goal", "mpc", SimulatedOperator()),  # disc inference
-        ("single-goal", "hindsight", SimulatedOperator("laggy")),
+        ("change-of-mind", "mpc", SimulatedOperator("noisy", latency_s=0.05, dropout=0.2), "max_duration"),
+        ("unlisted-goal", "mpc", SimulatedOperator(), "max_duration"),  # disc inference
+        ("single-goal", "hindsight", SimulatedOperator("laggy"), "max_duration"),
+        ("single-goal", "mpc", SimulatedOperator(), "success"),
+        ("change-of-mind", "blend", SimulatedOperator(), "success"),
+        ("single-goal", _Still(), SimulatedOperator(), "give_up"),
     ],
 )
-def test_an_overlapped_episode_is_the_same_episode_bit_for_bit(scene_name, controller, operator):
+def test_an_overlapped_episode_is_the_same_episode_bit_for_bit(scene_name, controller, operator, ends):
     scene, cfg = make_scene(scene_name), MPCConfig(deadline_s=1.0)  # no solve cut short by load
-    kw = {"seed": 3, "config": cfg, "max_duration": 5.0, "linger_s": 5.0, "give_up_s": 5.0}
+    long = (
+        {"linger_s": 5.0, "give_up_s": 5.0} if ends == "max_duration" else {"linger_s": 0.3, "give_up_s": 0.4}
+    )
+    kw = {"seed": 3, "config": cfg, "max_duration": 10.0 if ends == "give_up" else 5.0, **long}
     one = run_episode(scene, operator, controller, **kw)
     two = run_episode(scene, operator, controller, overlap=True, **kw)
-    assert one.record.n_steps > 50 and one.record.fresh.sum() > 30
-    assert one.record.models  # beliefs' models were rebuilt in the parent from their parts
+    rec, dt, t_last = one.record, scene.control_dt, one.record.t[-1]
+    assert rec.fresh.sum() > 20 and one.record.models  # models rebuilt in the parent from their parts
+    if ends == "max_duration":
+        assert abs(t_last - 5.0) < 1e-9
+    elif ends == "success":  # linger_s (a whole number of periods) after success
+        assert one.metrics.success
+        assert abs(t_last - (one.metrics.time_to_goal + 0.3)) < 1e-9
+    else:  # give_up_s after the period whose operator step was done
+        assert not one.metrics.success
+        t_done = rec.t[np.argmax(rec.done)]
+        assert rec.done.any() and abs(t_last - (t_done + 0.4)) < 1e-9 and t_last < 10.0
+    # the operator's own command: direct teleoperation replayed on the record
+    np.testing.assert_array_equal(rec.u_operator, _replayed_reference(rec, dt))
     _assert_same_episode(one, two)
 
 
-def test_the_end_of_an_overlapped_episode_is_the_same():
-    # success ends the episode linger_s later; an operator that is done gives the robot give_up_s
-    scene = make_scene("single-goal")
-    kw = {"seed": 1, "max_duration": 20.0, "linger_s": 0.3, "give_up_s": 0.2}
-    one = run_episode(scene, SimulatedOperator(noiseless=True), "direct", **kw)
-    two = run_episode(scene, SimulatedOperator(noiseless=True), "direct", overlap=True, **kw)
-    assert one.metrics.success and one.record.t[-1] < 20.0
-    _assert_same_episode(one, two)
+@needs_fork
+def test_the_overlapped_episode_ran_in_the_child():
+    scene, op = make_scene("single-goal"), SimulatedOperator()
+    ep = run_episode(scene, op, "direct", seed=2, max_duration=1.0, overlap=True)
+    assert ep.record.n_steps == 21 and op._t == 0.0  # the caller's operator was never stepped
+    run_episode(scene, op, "direct", seed=2, max_duration=1.0)
+    assert abs(op._t - 1.0) < 1e-9
 
 
 class _FailingOperator(SimulatedOperator):
@@ -100,16 +142,19 @@ class _FailingOperator(SimulatedOperator):
         return super().step(dt, seen)
 
 
+@needs_fork
 def test_an_error_of_the_operator_process_is_raised_in_the_loop():
     with pytest.raises(ValidationError, match="a test failure at step 10"):
         run_episode(make_scene("single-goal"), _FailingOperator(), "mpc", seed=0, overlap=True)
 
 
+@needs_fork
 def test_a_dead_operator_process_is_reported():
     with pytest.raises(SimulationError, match="died .*exit code 3"):
         run_episode(make_scene("single-goal"), _FailingOperator(die=True), "mpc", seed=0, overlap=True)
 
 
+@needs_fork
 def test_a_stream_computes_what_the_operator_the_inference_and_the_reference_would():
     scene = make_scene("two-goal")
     cfg = MPCConfig(n_axes=3, dt=scene.control_dt)
@@ -174,7 +219,7 @@ def test_a_beliefs_parts_rebuild_it_without_computing_its_deferred_fields():
     assert belief.parts()[0] == {}  # all computed now
 
 
-@pytest.mark.parametrize("ahead", [False, True])
+@pytest.mark.parametrize("ahead", [False, pytest.param(True, marks=needs_fork)])
 def test_a_stream_refuses_a_request_out_of_turn_and_after_close(ahead):
     scene = make_scene("single-goal")
     op = SimulatedOperator()
@@ -201,10 +246,11 @@ def test_a_stream_refuses_a_request_out_of_turn_and_after_close(ahead):
 def test_overlap_needs_two_usable_cores(monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # e.g. taskset -c 0
     assert not can_run_ahead()
-    with pytest.raises(SimulationError, match="overlap: needs .*two cores"):
+    with pytest.raises(SimulationError, match=r"overlap: not possible here \(.*1 usable core"):
         run_episode(make_scene("single-goal"), SimulatedOperator(), "direct", seed=0, overlap=True)
 
 
+@needs_fork
 def test_an_error_that_cannot_be_pickled_arrives_as_its_message():
     class LocalError(Exception):  # a local class: pickle cannot find it by name
         pass
@@ -215,3 +261,70 @@ def test_an_error_that_cannot_be_pickled_arrives_as_its_message():
 
     with pytest.raises(SimulationError, match="overlap: LocalError: the operator broke"):
         run_episode(make_scene("single-goal"), Failing(), "direct", seed=0, overlap=True)
+
+
+@needs_fork
+def test_an_error_whose_class_cannot_be_rebuilt_arrives_with_its_message_and_where():
+    class StepError(Exception):  # two arguments: pickle can write it but not rebuild it
+        def __init__(self, step, reason):
+            super().__init__(f"step {step}: {reason}")
+
+    class Failing(SimulatedOperator):
+        def step(self, dt, seen):
+            raise StepError(5, "sensor glitch")
+
+    with pytest.raises(SimulationError, match="overlap: StepError: step 5: sensor glitch") as info:
+        run_episode(make_scene("single-goal"), Failing(), "direct", seed=0, overlap=True)
+    assert "raise StepError(5" in str(info.value.__cause__)  # the child's traceback
+
+
+@needs_fork
+def test_a_stream_dropped_without_close_ends_its_child():
+    import gc
+
+    scene, op = make_scene("single-goal"), SimulatedOperator()
+    stream = OperatorStream(op, op.reset(scene, 0), None, scene.control_dt, True)
+    stream.receive()
+    proc = stream._proc
+    del stream
+    gc.collect()
+    proc.join(timeout=5.0)
+    assert proc.exitcode == 0
+
+
+class _Scribbler(DirectTeleop):
+    """A controller that writes into its state input (the shipped ones copy theirs)."""
+
+    def step(self, state, hand, belief=None, t=None, *, hand_t=None):
+        cmd = super().step(state, hand, belief, t, hand_t=hand_t)
+        state[:3] += 0.05
+        return cmd
+
+
+@needs_fork
+def test_a_controller_writing_into_its_input_changes_neither_way():
+    scene = make_scene("single-goal")
+    kw = {"seed": 1, "max_duration": 2.0}
+    runs = [
+        run_episode(scene, SimulatedOperator(), _Scribbler(MPCConfig()), overlap=ov, **kw)
+        for ov in (False, True)
+    ]
+    np.testing.assert_array_equal(runs[0].record.hand, runs[1].record.hand)
+    np.testing.assert_array_equal(runs[0].record.u_operator, runs[1].record.u_operator)
+
+
+@needs_fork
+def test_a_sent_belief_keeps_its_read_only_arrays():
+    scene = make_scene("two-goal")
+    op = SimulatedOperator()
+    first = op.reset(scene, 1)
+    inf = OnlineInference(scene.control_dt, scene.known_goals, "det")
+    with OperatorStream(op, first, inf, scene.control_dt, True) as stream:
+        got = stream.receive()
+        for k in range(5):
+            stream.request(np.zeros(6), k * scene.control_dt)
+            got = stream.receive()
+    b = got.belief
+    assert b is not None and not b.km_moments.flags.writeable  # as OnlineInference makes it
+    with pytest.raises(ValueError, match="read-only"):
+        b.km_moments[0, 0] = 1.0
