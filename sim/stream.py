@@ -233,7 +233,9 @@ class OperatorStream:
                 if a.belief is not None:
                     parts = a.belief.parts()
                     read_only = [
-                        k for k, v in parts[1].items() if type(v) is np.ndarray and not v.flags.writeable
+                        name
+                        for name, v in parts[1].items()
+                        if type(v) is np.ndarray and not v.flags.writeable
                     ]
                 answer = ("ok", (a.op, parts, read_only, a.u_ref, a.operator_s, a.inference_s, a.reference_s))
                 data = pickle.dumps(answer, protocol=_PROTOCOL)
