@@ -238,7 +238,7 @@ def run_episode(
     # The operator's own command, for the disagreement: what direct teleoperation would apply.
     shadow = None if name == "direct" else make_controller("direct", cfg)
     t_end, done_at = max_duration, None
-    model_next, t_last = 0.0, 0.0
+    model_next = 0.0
     k = 0
     with OperatorStream(operator, op, inf, scene.control_dt, overlap, shadow) as stream:
         while True:
@@ -253,7 +253,7 @@ def run_episode(
                 if task.success:
                     t_end = min(t_end, task.success_time + linger_s)
                 elif op.done and done_at is None:  # the operator has finished; the robot gets give_up_s more
-                    done_at = t_last + scene.control_dt
+                    done_at = (k - 1) * scene.control_dt + scene.control_dt  # the last t + dt
                     t_end = min(t_end, done_at + give_up_s)
             last = t >= t_end - 1e-9
             state = np.concatenate([p, v])
@@ -279,7 +279,6 @@ def run_episode(
             for event in task.update(physics, (k + 1) * scene.control_dt):
                 rec.events.append((k + 1, event))
             rec.stage[k, 0] = time.perf_counter() - c4
-            t_last = t
             k += 1
     record = rec.finish(k + 1)
     metrics = episode_metrics(record, scene, task, cfg)
